@@ -1,0 +1,59 @@
+"""``gcs-ptpf``: the command line. Each sub-command lives in its own module, imported on use.
+
+A command module exposes ``add_arguments(parser)`` and ``run(args) -> int``; importing it only
+when it is chosen keeps ``gcs-ptpf check`` free of MAVLink and plotting imports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from gcs_ptpf.errors import UserError
+
+#: sub-command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("gcs_ptpf.sim.command", "integrate a mission offline; metrics, trajectories, figures"),
+    "check": ("gcs_ptpf.design.command", "pre-flight design check of a mission's rate, gains, envelopes"),
+    "tune": ("gcs_ptpf.design.tune_command", "propose flyable gains/envelopes for a rate and a_max"),
+    "run": ("gcs_ptpf.live.command", "fly a mission over MAVLink (PX4 offboard / ArduPilot guided)"),
+    "demo": ("gcs_ptpf.live.demo", "fly the flyable paper mission against bundled mock vehicles"),
+    "replay": ("gcs_ptpf.replay", "re-run the controller on a .tlog, or summarise it"),
+    "playback": ("gcs_ptpf.tlog.playback", "serve a .tlog's telemetry on UDP as if live"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gcs-ptpf", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_module, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    top = build_parser()
+    if not argv or argv[0] in ("-h", "--help"):
+        top.print_help()
+        return 0
+    name = argv[0]
+    if name not in COMMANDS:
+        top.error(f"unknown command {name!r}; choose from {', '.join(COMMANDS)}")
+    module_name, help_text = COMMANDS[name]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"gcs-ptpf {name}", description=help_text)
+    module.add_arguments(parser)
+    args = parser.parse_args(argv[1:])
+    try:
+        return int(module.run(args) or 0)
+    except UserError as exc:
+        print(f"gcs-ptpf {name}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
