@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gcs_ptpf.core.controller import saturate_kernel
+from gcs_ptpf.core.jit import jit
 from gcs_ptpf.disturbance import Disturbance
 
 
@@ -38,17 +40,59 @@ class PlantParams:
             raise ValueError(f"lag must be a finite time constant >= 0 s, got {self.lag!r}")
 
 
-def saturate_norm(u: NDArray[np.float64], limit: float | NDArray[np.float64]) -> NDArray[np.float64]:
+def saturate_norm(u: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
     """Scale each row of ``u`` (N, 3) down to Euclidean norm ``limit``, keeping its direction.
 
-    Non-finite rows become zero: a saturation stage must never pass NaN or inf onward.
+    Non-finite entries become zero: a saturation stage must never pass NaN or inf onward.
     """
-    u = np.where(np.isfinite(u), u, 0.0)
-    if np.all(np.isinf(limit)):
-        return u
-    n = np.sqrt(np.einsum("ni,ni->n", u, u))
-    scale = np.minimum(1.0, np.asarray(limit) / np.maximum(n, 1e-300))
-    return u * scale[:, None]
+    return saturate_kernel(np.ascontiguousarray(u, dtype=float), float(limit))[0]
+
+
+@jit
+def hold_kernel(
+    P: NDArray, Q: NDArray, A: NDArray, u: NDArray, T: float, tau: float,
+    dP: NDArray, dQ: NDArray,
+) -> None:
+    """Exact update over ``T`` seconds with the (already saturated) command ``u`` held, in place.
+
+    ``dP``/``dQ`` are the disturbance's contributions over the interval (see :meth:`Plant.hold`).
+    With a lag ``tau > 0`` the applied acceleration ``A`` relaxes towards ``u``.
+    """
+    if tau > 0:
+        alpha = np.exp(-T / tau)
+        da = A - u
+        P += Q * T + u * (0.5 * T * T) + da * (tau * (T - tau * (1.0 - alpha))) + dP
+        Q += u * T + da * (tau * (1.0 - alpha)) + dQ
+        A[:] = u + da * alpha
+    else:
+        P += Q * T + u * (0.5 * T * T) + dP
+        Q += u * T + dQ
+        A[:] = u
+
+
+@jit
+def step_kernel(
+    P: NDArray, Q: NDArray, A: NDArray, u: NDArray, d: NDArray, dt: float, tau: float,
+    ground: bool,
+) -> None:
+    """One physics step of ``dt`` with command ``u`` and disturbance ``d`` held, in place, with
+    ground contact: no motion below z = 0; resting (net vertical push <= 0) stops all motion."""
+    hold_kernel(P, Q, A, u, dt, tau, d * (0.5 * dt * dt), d * dt)
+    if ground:
+        below = P[:, 2] <= 0.0
+        if below.any():
+            P[:, 2] = np.where(below, 0.0, P[:, 2])
+            resting = below & (A[:, 2] + d[:, 2] <= 0.0)
+            for k in range(3):
+                Q[:, k] = np.where(resting, 0.0, Q[:, k])
+            Q[:, 2] = np.where(below, np.maximum(Q[:, 2], 0.0), Q[:, 2])
+
+
+@jit
+def near_ground(P: NDArray, Q: NDArray, A: NDArray, u: NDArray, T: float) -> bool:
+    """Could any vehicle reach z <= 0 within T? (|vz| T + (|u_z| + |a_z| + g) T^2 bounds the fall.)"""
+    reach = np.abs(Q[:, 2]) * T + (np.abs(u[:, 2]) + np.abs(A[:, 2]) + 9.81) * T * T
+    return bool((P[:, 2] <= reach).any())
 
 
 class Plant:
@@ -68,6 +112,7 @@ class Plant:
         self.params = params or PlantParams()
         self.disturbance = disturbance
         self._weights: dict[tuple[float, int], tuple[NDArray, NDArray]] = {}
+        self._zero = np.zeros((n, 3))
 
     @property
     def count(self) -> int:
@@ -84,69 +129,40 @@ class Plant:
 
     def step(self, u: ArrayLike, t: float, dt: float) -> None:
         """Advance ``dt`` seconds with command ``u`` (N, 3) and disturbance d(t) held."""
-        self._advance(self._command(u), self._d(t), dt)
+        step_kernel(self.P, self.Q, self.A, self._command(u),
+                    np.ascontiguousarray(self._d(t)), dt, self.params.lag, self.params.ground)
 
-    def _advance(self, u: NDArray, d: NDArray, dt: float) -> None:
-        tau = self.params.lag
-        if tau > 0:
-            alpha = math.exp(-dt / tau)
-            a0 = self.A
-            da = a0 - u
-            self.P += self.Q * dt + (u + d) * (0.5 * dt * dt) + da * (tau * (dt - tau * (1 - alpha)))
-            self.Q += (u + d) * dt + da * (tau * (1 - alpha))
-            self.A = u + da * alpha
-        else:
-            self.P += self.Q * dt + (u + d) * (0.5 * dt * dt)
-            self.Q += (u + d) * dt
-            self.A = u.copy()
-        if self.params.ground:
-            self._ground_contact(d)
-
-    def _ground_contact(self, d: NDArray) -> None:
-        below = self.P[:, 2] <= 0.0
-        if not np.any(below):
-            return
-        self.P[below, 2] = 0.0
-        pushing_down = below & (self.A[:, 2] + d[..., 2].reshape(-1) <= 0.0)
-        # Resting on the ground: friction stops all motion. Lifting off: no downward speed.
-        self.Q[pushing_down] = 0.0
-        self.Q[below, 2] = np.maximum(self.Q[below, 2], 0.0)
-
-    def hold(self, u: ArrayLike, t0: float, h: float, n: int) -> None:
+    def hold(self, u: ArrayLike, t0: float, h: float, n: int,
+             increments: tuple[NDArray, NDArray] | None = None) -> None:
         """Advance ``n`` physics steps of ``h`` seconds with command ``u`` held (zero-order hold).
 
         The disturbance is sampled at every physics step ``t0 + k h``. Without ground contact this
         is one closed-form update (exactly what ``n`` calls of :meth:`step` compute, to rounding);
-        with ground contact it steps, because contact is not linear.
+        with ground contact it steps while any vehicle is on or near the ground. ``increments``
+        are the disturbance's precomputed ``(dP, dQ)`` for this interval (the simulator's fast path).
         """
         uc = self._command(u)
-        ts = t0 + h * np.arange(n)
-        if self.params.ground:
-            ds = self._d(ts)
+        p = self.params
+        if p.ground and near_ground(self.P, self.Q, self.A, uc, n * h):
+            ds = np.ascontiguousarray(self._d(t0 + h * np.arange(n)))
             for k in range(n):
-                self._advance(uc, ds[k], h)
+                step_kernel(self.P, self.Q, self.A, uc, ds[k], h, p.lag, True)
             return
-        T = n * h
-        tau = self.params.lag
-        if self.disturbance is not None:
-            wP, wQ = self._disturbance_weights(h, n)
-            ds = self._d(ts)  # (n, N, 3)
-            dP = np.tensordot(wP, ds, axes=(0, 0))
-            dQ = np.tensordot(wQ, ds, axes=(0, 0))
-        else:
-            dP = dQ = 0.0
-        if tau > 0:
-            alpha = math.exp(-T / tau)
-            da = self.A - uc
-            self.P += self.Q * T + uc * (0.5 * T * T) + da * (tau * (T - tau * (1 - alpha))) + dP
-            self.Q += uc * T + da * (tau * (1 - alpha)) + dQ
-            self.A = uc + da * alpha
-        else:
-            self.P += self.Q * T + uc * (0.5 * T * T) + dP
-            self.Q += uc * T + dQ
-            self.A = uc.copy()
+        dP, dQ = increments if increments is not None else self.disturbance_increments(t0, h, n)
+        hold_kernel(self.P, self.Q, self.A, uc, n * h, p.lag, dP, dQ)
 
-    def _disturbance_weights(self, h: float, n: int) -> tuple[NDArray, NDArray]:
+    def disturbance_increments(self, t0: float, h: float, n: int) -> tuple[NDArray, NDArray]:
+        """What the disturbance adds to P and Q over ``n`` held physics steps from ``t0``."""
+        if self.disturbance is None:
+            return self._zero, self._zero
+        if n == 1:
+            d = self.disturbance(t0)
+            return d * (0.5 * h * h), d * h
+        wP, wQ = self.disturbance_weights(h, n)
+        ds = self.disturbance(t0 + h * np.arange(n))  # (n, N, 3)
+        return np.tensordot(wP, ds, axes=(0, 0)), np.tensordot(wQ, ds, axes=(0, 0))
+
+    def disturbance_weights(self, h: float, n: int) -> tuple[NDArray, NDArray]:
         # d_k held over step k contributes h to Q and h^2 (n - k - 1/2) to P at the end.
         key = (h, n)
         w = self._weights.get(key)

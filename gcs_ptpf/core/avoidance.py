@@ -1,0 +1,265 @@
+"""Collision prediction (4)-(8) and a bounded, correctly signed repulsion for (19).
+
+Moving spherical obstacles b = 1..M (centre P_ob, velocity Q_ob, radius R_b); all pairs with
+the N vehicles are computed at once, as (N, M) arrays: no Python loop over vehicles or
+obstacles.
+
+Prediction, as corrected (docs/equations.md):
+
+- (4) ``Q_ib = (Q_i - Q_ob) . n_ib``, ``n_ib = (P_i - P_ob) / |P_i - P_ob|``; negative when closing.
+- (5) time of closest approach ``dt = -(P_i - P_ob).(Q_i - Q_ob) / |Q_i - Q_ob|^2``, clipped to
+  ``[0, horizon]`` (a past approach is no threat; the far future is not worth a manoeuvre) and 0
+  when the relative speed is ~0 (the printed (5) divides by it).
+- (6), (7) ``beta_ib = 1`` iff the predicted miss distance ``|P_i - P_ob + (Q_i - Q_ob) dt|``
+  is ``<= R_b + dis_saf``.
+- (8) braking distance, with the physical sign: ``dis_brake = max(0, -Q_ib)^2 / (2 a_brake)``
+  (the printed ``Q_ib^2 / (-2 a_max)`` is negative: an approaching vehicle would look farther).
+
+Repulsion (replaces the printed avoidance term of (19), which divides by the barrier error r2
+and multiplies by the vehicle's own velocity: impulses of 1e3-1e4 m/s^2 when tracking is good,
+and no push on an axis the vehicle is not already moving along). On the *clearance*
+``x = |P_i - P_ob| - R_b - dis_brake``, with the C1 potential
+``phi(x) = ln(dis_saf / x) + x / dis_saf - 1`` on ``(0, dis_saf]`` (0 beyond), the push is::
+
+    u_av,i = K3 * sum_b beta_ib * (1 / max(x, x_min) - 1 / dis_saf) * (grad_P x + grad_Q x)
+
+    grad_P x = n + (max(0, -Q_ib) / a_brake) * Q_perp / |P_i - P_ob|      (29), corrected
+    grad_Q x = (max(0, -Q_ib) / a_brake) * n                                 (30), corrected
+
+``Q_perp = Q_i - Q_ob - Q_ib n`` is the relative velocity across the line of sight. The push is
+zero at the edge of the safety zone (no jolt on entry), grows as the clearance shrinks, and is
+bounded by ``K3 (1/x_min - 1/dis_saf) (1 + 2 c)`` per obstacle: a bounded term in (19), which
+the paper's proof absorbs like the disturbance (so the envelopes still hold). The velocity-aware
+terms steer across the line of sight and brake the closing speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gcs_ptpf.core.jit import jit
+
+
+@dataclass(frozen=True)
+class AvoidanceParams:
+    """Collision prediction and repulsion settings (paper: dis_saf = 1 m, K3 = 15)."""
+
+    K3: NDArray[np.float64]
+    dis_saf: float = 1.0
+    horizon: float = 5.0
+    a_brake: float = 10.0
+    min_clearance: float = 0.1
+    rel_speed_eps: float = 1e-6
+    form: str = "bounded"  # "bounded" or "printed-experimental"
+    sigma_epsilon: float = 0.05  # the printed form's sigma-norm parameter (9)
+
+    def __post_init__(self) -> None:
+        if not self.dis_saf > 0:
+            raise ValueError("avoidance.dis_saf must be > 0")
+        if not self.horizon >= 0:
+            raise ValueError("avoidance.horizon must be >= 0")
+        if not self.a_brake > 0:
+            raise ValueError("avoidance.a_brake must be > 0")
+        if not 0 < self.min_clearance < self.dis_saf:
+            raise ValueError("avoidance.min_clearance must be in (0, dis_saf)")
+        if self.form not in ("bounded", "printed-experimental"):
+            raise ValueError(
+                f"avoidance.form must be 'bounded' or 'printed-experimental', got {self.form!r}"
+            )
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Per vehicle-obstacle pair quantities of (4)-(8), shape (N, M)."""
+
+    distance: NDArray[np.float64]  # |P_i - P_ob|
+    closing: NDArray[np.float64]  # Q_ib of (4)
+    time_to_closest: NDArray[np.float64]  # dt of (5), clipped
+    miss_distance: NDArray[np.float64]  # dis_min of (7)
+    threat: NDArray[np.bool_]  # beta of (6)
+    brake_distance: NDArray[np.float64]  # dis_brake of (8), corrected
+    clearance: NDArray[np.float64]  # x = distance - R - dis_brake
+
+
+def avoidance_constants(params: AvoidanceParams) -> NDArray[np.float64]:
+    """The kernels' constant vector [dis_saf, horizon, a_brake, min_clearance, eps, sigma_eps]."""
+    return np.array([params.dis_saf, params.horizon, params.a_brake, params.min_clearance,
+                     params.rel_speed_eps, params.sigma_epsilon])
+
+
+@jit
+def prediction_kernel(
+    P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, c: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """(4)-(8) for all N x M pairs at once. Returns d, Q_ib, dt, dis_min, beta, dis_brake,
+    clearance (N, M) and n_ib, Q_i - Q_ob (N, M, 3)."""
+    n, m = P.shape[0], P_ob.shape[0]
+    rel = P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)
+    vrel = Q.reshape(n, 1, 3) - Q_ob.reshape(1, m, 3)
+    d = np.sqrt((rel * rel).sum(axis=2))
+    unit = rel / np.maximum(d, 1e-12).reshape(n, m, 1)
+    closing = (vrel * unit).sum(axis=2)
+    v2 = (vrel * vrel).sum(axis=2)
+    moving = v2 > c[4]
+    dt = np.where(moving, -(rel * vrel).sum(axis=2) / np.where(moving, v2, 1.0), 0.0)
+    dt = np.minimum(np.maximum(dt, 0.0), c[1])
+    miss = rel + vrel * dt.reshape(n, m, 1)
+    dmin = np.sqrt((miss * miss).sum(axis=2))
+    threat = dmin <= radius.reshape(1, m) + c[0]
+    approach = np.maximum(-closing, 0.0)
+    brake = approach * approach / (2.0 * c[2])
+    clearance = d - radius.reshape(1, m) - brake
+    return d, closing, dt, dmin, threat, brake, clearance, unit, vrel
+
+
+@jit
+def far_from_all(P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray,
+                 c: NDArray) -> bool:
+    """True when no pair can be active: every clearance ``d - R`` exceeds ``dis_saf`` plus the
+    largest braking distance any pair could have, ``(max |Q_i| + max |Q_ob|)^2 / (2 a_brake)``.
+
+    A cheap, exact broad phase: a push needs ``d - R - dis_brake <= dis_saf``.
+    """
+    n, m = P.shape[0], P_ob.shape[0]
+    vmax = np.sqrt((Q * Q).sum(axis=1).max()) + np.sqrt((Q_ob * Q_ob).sum(axis=1).max())
+    reach = c[0] + vmax * vmax / (2.0 * c[2])
+    rel = P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)
+    gap = np.sqrt((rel * rel).sum(axis=2)) - radius.reshape(1, m)
+    return bool(gap.min() > reach)
+
+
+@jit
+def repulsion_kernel(
+    P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, K3: NDArray,
+    c: NDArray,
+) -> tuple[NDArray, NDArray]:
+    """Bounded, velocity-aware repulsion (N, 3) and the (N, M) mask of active pairs."""
+    n, m = P.shape[0], P_ob.shape[0]
+    if far_from_all(P, Q, P_ob, Q_ob, radius, c):
+        return np.zeros((n, 3)), np.zeros((n, m), dtype=np.bool_)
+    d, closing, _dt, _dmin, threat, _brake, clearance, unit, vrel = prediction_kernel(
+        P, Q, P_ob, Q_ob, radius, c)
+    active = threat & (clearance <= c[0])
+    u = np.zeros((n, 3))
+    if not active.any():
+        return u, active
+    cc = np.maximum(-closing, 0.0) / c[2]
+    q_perp = vrel - closing.reshape(n, m, 1) * unit
+    grad = unit * (1.0 + cc).reshape(n, m, 1) + (cc / np.maximum(d, 1e-12)).reshape(n, m, 1) * q_perp
+    x = np.maximum(clearance, c[3])
+    mag = np.where(active, 1.0 / x - 1.0 / c[0], 0.0)
+    u = (mag.reshape(n, m, 1) * grad).sum(axis=1) * K3
+    return u, active
+
+
+@jit
+def printed_avoidance_kernel(
+    P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, K3: NDArray,
+    c: NDArray, r2: NDArray, mu2: NDArray, a_max: float,
+) -> tuple[NDArray, NDArray]:
+    """EXPERIMENTAL: the avoidance term of (19) as printed; see :func:`printed_avoidance_experimental`."""
+    n, m = P.shape[0], P_ob.shape[0]
+    d, closing, _dt, _dmin, threat, _brake, _clear, unit, vrel = prediction_kernel(
+        P, Q, P_ob, Q_ob, radius, c)
+    z = d + closing * closing / (2.0 * a_max)  # dis - dis_brake with the printed sign of (8)
+    eps = c[5]
+    sig = (np.sqrt(1.0 + eps * z * z) - 1.0) / eps  # (9)
+    reach = radius.reshape(1, m) + c[0]
+    active = threat & (sig <= reach)
+    if not active.any():
+        return np.zeros((n, 3)), active
+    phi = np.where(active, reach / np.maximum(sig, 1e-12), 0.0)  # (31)
+    grad_sigma = z / np.sqrt(1.0 + eps * z * z)  # (32)
+    q_perp = vrel - closing.reshape(n, m, 1) * unit
+    g = unit + (closing / a_max / np.maximum(d, 1e-12)).reshape(n, m, 1) * q_perp  # (29)
+    total = ((phi * grad_sigma).reshape(n, m, 1) * (2.0 * g)).sum(axis=1)  # (29) + (30) as (29)
+    safe_r2 = np.where(np.abs(r2) < 1e-12, np.where(r2 < 0, -1e-12, 1e-12), r2)
+    return -K3 * total * Q / (safe_r2 * mu2), active
+
+
+def predict_collisions(
+    P: NDArray[np.float64],
+    Q: NDArray[np.float64],
+    P_ob: NDArray[np.float64],
+    Q_ob: NDArray[np.float64],
+    radius: NDArray[np.float64],
+    params: AvoidanceParams,
+) -> tuple[Prediction, NDArray[np.float64], NDArray[np.float64]]:
+    """Collision prediction (4)-(8) for all N x M pairs; also returns n_ib and Q_i - Q_ob."""
+    d, closing, dt, dmin, threat, brake, clearance, unit, vrel = prediction_kernel(
+        *_f(P, Q, P_ob, Q_ob, radius), avoidance_constants(params))
+    return Prediction(d, closing, dt, dmin, threat, brake, clearance), unit, vrel
+
+
+def repulsion(
+    P: NDArray[np.float64],
+    Q: NDArray[np.float64],
+    P_ob: NDArray[np.float64],
+    Q_ob: NDArray[np.float64],
+    radius: NDArray[np.float64],
+    params: AvoidanceParams,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Bounded, velocity-aware repulsion (N, 3) and the (N, M) mask of active pairs.
+
+    Active pairs: predicted threat (beta = 1) and clearance within ``dis_saf``.
+    """
+    return repulsion_kernel(*_f(P, Q, P_ob, Q_ob, radius), np.asarray(params.K3, dtype=float),
+                            avoidance_constants(params))
+
+
+def _f(*arrays: NDArray) -> tuple[NDArray, ...]:
+    return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
+
+
+def repulsion_bound(params: AvoidanceParams, closing_speed: float) -> float:
+    """Upper bound on |u_av| per obstacle for closing speeds up to ``closing_speed`` (per axis K3 max)."""
+    c = closing_speed / params.a_brake
+    mag = 1.0 / params.min_clearance - 1.0 / params.dis_saf
+    return float(np.max(params.K3)) * mag * (1.0 + 2.0 * c)
+
+
+def printed_avoidance_experimental(
+    P: NDArray[np.float64],
+    Q: NDArray[np.float64],
+    P_ob: NDArray[np.float64],
+    Q_ob: NDArray[np.float64],
+    radius: NDArray[np.float64],
+    r2: NDArray[np.float64],
+    mu2: NDArray[np.float64],
+    params: AvoidanceParams,
+    a_max: float,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """EXPERIMENTAL: the avoidance term of (19) as printed, kept only to show why it is replaced.
+
+    ``K3 diag(1/r2) diag(1/mu2) diag(Q_i) sum_b beta (grad_P V + grad_Q V)`` with V of (11), the
+    printed braking distance ``Q_ib^2 / (-2 a_max)`` inside the sigma-norm (9), phi' from (31)
+    and the gradients (29)/(30) read as (29) twice. It divides by r2 (0 when tracking is good):
+    do not fly it. Returned with the sign of (19) applied (u = -K2 r2 + this).
+    """
+    return printed_avoidance_kernel(
+        *_f(P, Q, P_ob, Q_ob, radius), np.asarray(params.K3, dtype=float),
+        avoidance_constants(params), *_f(r2, mu2), float(a_max))
+
+
+def gate_distance(params: AvoidanceParams, closing_speed: float) -> float:
+    """Centre-to-surface distance beyond which no pair can be active (for cheap skipping)."""
+    return params.dis_saf + closing_speed * closing_speed / (2.0 * params.a_brake)
+
+
+def as_obstacle_arrays(
+    positions: ArrayLike, velocities: ArrayLike, radii: ArrayLike
+) -> tuple[NDArray, NDArray, NDArray]:
+    """Validate and shape obstacle arrays: (M, 3), (M, 3), (M,)."""
+    p = np.asarray(positions, dtype=float).reshape(-1, 3)
+    v = np.asarray(velocities, dtype=float).reshape(-1, 3)
+    r = np.asarray(radii, dtype=float).reshape(-1)
+    if not (p.shape[0] == v.shape[0] == r.shape[0]):
+        raise ValueError("obstacle positions, velocities and radii must have the same count")
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and np.all(np.isfinite(r))):
+        raise ValueError("obstacle states must be finite")
+    if np.any(r <= 0):
+        raise ValueError("obstacle radii must be > 0")
+    return p, v, r

@@ -1,0 +1,332 @@
+"""The whole control law in one step: filters (12)-(14'), controller (15)-(19), avoidance.
+
+:class:`FormationLaw` is what every driver calls (the offline simulator, the live MAVLink loop,
+the log replay): given mission time and the vehicles' mission-frame states it returns each
+vehicle's saturated acceleration command and every intermediate term. :class:`AgentLaw` is
+the same law for one agent that knows only its own state and its in-neighbours' filter messages,
+for the distributed mode; both compute the same numbers (tests/core/test_law.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from gcs_ptpf.core.avoidance import (
+    AvoidanceParams,
+    avoidance_constants,
+    printed_avoidance_kernel,
+    repulsion_kernel,
+)
+from gcs_ptpf.core.controller import (
+    ControllerParams,
+    ControlTerms,
+    control_kernel,
+    saturate_kernel,
+)
+from gcs_ptpf.core.envelope import Envelope
+from gcs_ptpf.core.filters import (
+    FilterMessage,
+    FilterParams,
+    FilterState,
+    advance_agent,
+    filter_constants,
+    filter_substeps,
+    neighbour_sums,
+    reference_table,
+    substep_count,
+)
+from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.reference import Reference
+from gcs_ptpf.core.topology import Graph
+
+
+@dataclass(frozen=True)
+class ObstacleField:
+    """Spherical obstacles moving at constant velocity: ``P_ob(t) = P_ob(0) + Q_ob t``."""
+
+    position0: NDArray[np.float64]  # (M, 3)
+    velocity: NDArray[np.float64]  # (M, 3)
+    radius: NDArray[np.float64]  # (M,)
+
+    @classmethod
+    def empty(cls) -> ObstacleField:
+        return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+
+    @property
+    def count(self) -> int:
+        return self.radius.shape[0]
+
+    def at(self, t: float) -> Obstacles:
+        return Obstacles(self.position0 + self.velocity * t, self.velocity, self.radius)
+
+    def positions(self, t: ArrayLike) -> NDArray[np.float64]:
+        """Obstacle centres at times t: (..., M, 3)."""
+        ts = np.asarray(t, dtype=float)[..., None, None]
+        return self.position0 + self.velocity * ts
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """A snapshot of obstacle states at one instant."""
+
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+    radius: NDArray[np.float64]
+
+    @property
+    def count(self) -> int:
+        return self.radius.shape[0]
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """Everything the law needs, already validated (built from a mission file)."""
+
+    graph: Graph
+    reference: Reference
+    filter: FilterParams
+    position_envelope: Envelope
+    velocity_envelope: Envelope
+    controller: ControllerParams
+    delta: NDArray[np.float64]  # (N, 3) formation offsets
+    gamma: NDArray[np.float64]  # (N, 3) velocity offsets
+    avoidance: AvoidanceParams | None = None
+    filter_initial: str = "reference"
+
+    @property
+    def count(self) -> int:
+        return self.graph.count
+
+
+@dataclass
+class LawOutput:
+    """One step's command and the terms behind it."""
+
+    t: float
+    u: NDArray[np.float64]  # (N, 3) saturated, finite command
+    terms: ControlTerms
+    rho1: NDArray[np.float64]  # (3,)
+    rho2: NDArray[np.float64]  # (3,)
+    q1: NDArray[np.float64]
+    q2: NDArray[np.float64]
+    u_avoid: NDArray[np.float64]
+    avoid_active: NDArray[np.bool_]  # (N, M)
+    nonfinite: NDArray[np.bool_]  # (N,): the raw command was NaN/inf (those entries zeroed)
+    saturated: NDArray[np.bool_]  # (N,): |u| was cut to a_max
+    raw_norm: NDArray[np.float64]  # (N,): |u| before saturation
+
+
+AVOID_NONE, AVOID_BOUNDED, AVOID_PRINTED = 0, 1, 2
+
+
+@jit
+def command_kernel(
+    P: NDArray, Q: NDArray, q1: NDArray, q2: NDArray, delta: NDArray, gamma: NDArray,
+    rho1: NDArray, rho2: NDArray, K1: NDArray, K2: NDArray, v_max: float, feedforward: bool,
+    a_max: float, avoid_form: int, K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray,
+    radius: NDArray, a_printed: float, terms: NDArray, u_av: NDArray,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """(15)-(19) and saturation given the filter outputs: ``(u, |u| raw, saturated, nonfinite,
+    active pairs)``; ``terms`` (7, N, 3) and ``u_av`` (N, 3) are filled in place."""
+    control_kernel(P, Q, q1, q2, delta, gamma, rho1, rho2, K1, K2, v_max, feedforward, terms)
+    u = terms[6].copy()
+    n, m = P.shape[0], P_ob.shape[0]
+    active = np.zeros((n, m), dtype=np.bool_)
+    u_av[:] = 0.0
+    if m > 0 and avoid_form == AVOID_BOUNDED:
+        ua, active = repulsion_kernel(P, Q, P_ob, Q_ob, radius, K3, ac)
+        u_av[:] = ua
+        u = u + ua
+    elif m > 0 and avoid_form == AVOID_PRINTED:
+        xi2 = np.minimum(np.maximum(terms[4], -0.999999), 0.999999)
+        mu2 = 2.0 / (rho2 * (1.0 - xi2 * xi2))
+        ua, active = printed_avoidance_kernel(P, Q, P_ob, Q_ob, radius, K3, ac, terms[5], mu2,
+                                              a_printed)
+        u_av[:] = ua
+        u = u + ua
+    u_sat, norm, saturated, nonfinite = saturate_kernel(u, a_max)
+    return u_sat, norm, saturated, nonfinite, active
+
+
+@jit
+def law_kernel(
+    F: NDArray, idx: NDArray, w: NDArray, D: NDArray, b: NDArray, ref: NDArray, Fb: NDArray,
+    fc: NDArray, hf: float,
+    P: NDArray, Q: NDArray, delta: NDArray, gamma: NDArray, rho1: NDArray, rho2: NDArray,
+    K1: NDArray, K2: NDArray, v_max: float, feedforward: bool, a_max: float, avoid_form: int,
+    K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, a_printed: float,
+    terms: NDArray, u_av: NDArray,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """One tick of the whole law for all agents: advance the filters (12)-(14') over the
+    sub-steps in ``ref`` (none: no advance), then :func:`command_kernel`."""
+    if ref.shape[0] > 0:
+        nb = neighbour_sums(F, idx, w)
+        filter_substeps(F, nb, D, b, ref, Fb, fc, hf)
+    return command_kernel(P, Q, F[0], F[1], delta, gamma, rho1, rho2, K1, K2, v_max,
+                          feedforward, a_max, avoid_form, K3, ac, P_ob, Q_ob, radius, a_printed,
+                          terms, u_av)
+
+
+class LawArrays:
+    """The constant arrays of a :class:`LawConfig`, laid out once for the kernels."""
+
+    def __init__(self, cfg: LawConfig) -> None:
+        g = cfg.graph
+        self.idx, self.w = g.neighbour_table()
+        self.b = g.pinning.reshape(-1, 1).astype(float)
+        self.D = g.in_degree.reshape(-1, 1) + self.b
+        self.Fb = np.ascontiguousarray(np.stack(cfg.reference.bounds))
+        self.fc = filter_constants(cfg.filter)
+        c = cfg.controller
+        self.K1 = np.asarray(c.K1, dtype=float)
+        self.K2 = np.asarray(c.K2, dtype=float)
+        self.v_max = float(c.v_max)
+        self.feedforward = bool(c.feedforward)
+        self.a_max = float(c.a_max)
+        self.delta = np.ascontiguousarray(cfg.delta, dtype=float)
+        self.gamma = np.ascontiguousarray(cfg.gamma, dtype=float)
+        av = cfg.avoidance
+        if av is None:
+            self.avoid_form = AVOID_NONE
+            self.K3 = np.zeros(3)
+            self.ac = np.array([1.0, 0.0, 1.0, 0.1, 1e-6, 0.05])
+        else:
+            self.avoid_form = AVOID_BOUNDED if av.form == "bounded" else AVOID_PRINTED
+            self.K3 = np.asarray(av.K3, dtype=float)
+            self.ac = avoidance_constants(av)
+        self.a_printed = self.a_max if np.isfinite(self.a_max) else (
+            av.a_brake if av is not None else 10.0)
+
+
+class FormationLaw:
+    """The vectorised all-agents law. Call :meth:`start` once, then :meth:`step` per tick."""
+
+    def __init__(self, config: LawConfig) -> None:
+        self.config = config
+        self.arrays = LawArrays(config)
+        self.state: FilterState | None = None
+        self.t_filter = 0.0
+        self._no_obstacles = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        self._no_ref = np.zeros((0, 2, 3))
+
+    def start(self, t0: float = 0.0) -> None:
+        self.state = FilterState.initial(
+            self.config.count, self.config.reference, t0, self.config.filter_initial
+        )
+        self.t_filter = t0
+
+    def step(
+        self,
+        t: float,
+        P: NDArray[np.float64],
+        Q: NDArray[np.float64],
+        obstacles: Obstacles | None = None,
+    ) -> LawOutput:
+        """Advance the filters to ``t`` and evaluate (15)-(19) on mission-frame states (N, 3)."""
+        if self.state is None:
+            self.start(t)
+        assert self.state is not None
+        cfg = self.config
+        dt = t - self.t_filter
+        if dt > 0:
+            n = substep_count(dt, cfg.filter)
+            ref = reference_table(cfg.reference, self.t_filter, dt, n)
+            hf = dt / n
+        else:
+            ref, hf = self._no_ref, 0.0
+        rho1 = cfg.position_envelope.rho(t)
+        rho2 = cfg.velocity_envelope.rho(t)
+        obs = (obstacles.position, obstacles.velocity, obstacles.radius) if obstacles else self._no_obstacles
+        out = self.step_arrays(t, ref, hf, np.ascontiguousarray(P, dtype=float),
+                               np.ascontiguousarray(Q, dtype=float), rho1, rho2, *obs)
+        return out
+
+    def step_arrays(
+        self, t: float, ref: NDArray, hf: float, P: NDArray, Q: NDArray, rho1: NDArray,
+        rho2: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray,
+    ) -> LawOutput:
+        """:meth:`step` with its time-dependent inputs precomputed (the simulator's fast path)."""
+        assert self.state is not None
+        a = self.arrays
+        F = self.state.data
+        n = F.shape[1]
+        terms = np.empty((7, n, 3))
+        u_av = np.empty((n, 3))
+        u, norm, sat, nonf, active = law_kernel(
+            F, a.idx, a.w, a.D, a.b, ref, a.Fb, a.fc, hf, P, Q, a.delta, a.gamma, rho1, rho2,
+            a.K1, a.K2, a.v_max, a.feedforward, a.a_max, a.avoid_form, a.K3, a.ac,
+            P_ob, Q_ob, radius, a.a_printed, terms, u_av,
+        )
+        if ref.shape[0]:
+            self.t_filter = t
+        return LawOutput(t, u, ControlTerms(terms), rho1, rho2, F[0].copy(), F[1].copy(), u_av,
+                         active, nonf, sat, norm)
+
+
+class AgentLaw:
+    """The law for one agent ``index`` (0-based): own state + in-neighbours' messages only."""
+
+    def __init__(self, config: LawConfig, index: int) -> None:
+        self.config = config
+        self.index = index
+        g = config.graph
+        self.weights = g.in_weights(index)
+        self.pinning = float(g.pinning[index])
+        self.arrays = LawArrays(config)
+        self.delta = self.arrays.delta[index : index + 1].copy()
+        self.gamma = self.arrays.gamma[index : index + 1].copy()
+        self.message: FilterMessage | None = None
+        self.t_filter = 0.0
+
+    @property
+    def in_neighbours(self) -> list[int]:
+        return sorted(self.weights)
+
+    def start(self, t0: float = 0.0) -> FilterMessage:
+        st = FilterState.initial(1, self.config.reference, t0, self.config.filter_initial)
+        self.message = st.agent(0)
+        self.t_filter = t0
+        return self.message
+
+    def step(
+        self,
+        t: float,
+        P: ArrayLike,
+        Q: ArrayLike,
+        messages: dict[int, FilterMessage],
+        obstacles: Obstacles | None = None,
+    ) -> tuple[LawOutput, FilterMessage]:
+        """Advance the own filter to ``t`` with the neighbours' last messages, then control.
+
+        Returns the output (arrays of one row) and the message to publish.
+        """
+        if self.message is None:
+            self.start(t)
+        assert self.message is not None
+        if t > self.t_filter:
+            self.message = advance_agent(
+                self.message, self.weights, self.pinning, messages, self.config.reference,
+                self.t_filter, t - self.t_filter, self.config.filter,
+            )
+            self.t_filter = t
+        cfg, a, m = self.config, self.arrays, self.message
+        rho1 = cfg.position_envelope.rho(t)
+        rho2 = cfg.velocity_envelope.rho(t)
+        if obstacles is not None:
+            obs = (obstacles.position, obstacles.velocity, obstacles.radius)
+        else:
+            obs = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        terms = np.empty((7, 1, 3))
+        u_av = np.empty((1, 3))
+        q1 = m.data[0:1].copy()
+        q2 = m.data[1:2].copy()
+        u, norm, sat, nonf, active = command_kernel(
+            np.asarray(P, dtype=float).reshape(1, 3), np.asarray(Q, dtype=float).reshape(1, 3),
+            q1, q2, self.delta, self.gamma, rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward,
+            a.a_max, a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av,
+        )
+        out = LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
+        return out, m

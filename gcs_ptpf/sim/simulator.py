@@ -1,0 +1,269 @@
+"""Offline closed-loop simulation: the control law at the mission's rate over 1 kHz physics.
+
+Each control tick evaluates :class:`~gcs_ptpf.core.law.FormationLaw` on the true states and
+holds its command (zero-order hold) over ``physics_rate / control_rate`` physics steps, which
+:meth:`~gcs_ptpf.plant.Plant.hold` integrates in closed form (disturbance sampled at every
+physics step). The same law object and the same plant serve the live loop's mock vehicles.
+
+``simulate_batch`` runs K independent copies of the mission (random starts from the mission's
+spawn box, one seed each) as one swarm of K x N vehicles with a block-diagonal graph: the
+paper's Fig. 7 "various initial conditions", vectorised.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs_ptpf.core.envelope import Envelope
+from gcs_ptpf.core.filters import substep_count
+from gcs_ptpf.core.jit import backend
+from gcs_ptpf.core.law import FormationLaw, LawConfig
+from gcs_ptpf.disturbance import PaperDisturbance
+from gcs_ptpf.errors import MissionError
+from gcs_ptpf.metrics import MetricsAccumulator
+from gcs_ptpf.mission import Mission, random_spawn
+from gcs_ptpf.plant import Plant
+from gcs_ptpf.sim.engine import run_ticks
+from gcs_ptpf.trajectory import Trajectory
+
+Progress = Callable[[float, float], None]  # (simulated time, total)
+
+
+@dataclass
+class SimulationResult:
+    metrics: dict[str, Any]
+    trajectory: Trajectory | None
+    wall_seconds: float
+    simulated_seconds: float
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.simulated_seconds / self.wall_seconds if self.wall_seconds > 0 else math.inf
+
+
+def law_config_for(mission: Mission, *, avoidance: bool | None = None, ablation: bool = False) -> LawConfig:
+    """The mission's law, optionally without avoidance or with constant envelopes (Fig. 8)."""
+    cfg = mission.law
+    if avoidance is False:
+        cfg = replace(cfg, avoidance=None)
+    elif avoidance is True and cfg.avoidance is None:
+        raise MissionError(f"{mission.source}: avoidance: disabled in the mission, cannot force it on")
+    if ablation:
+        cfg = replace(
+            cfg,
+            position_envelope=Envelope.constant(cfg.position_envelope.rho0),
+            velocity_envelope=Envelope.constant(cfg.velocity_envelope.rho0),
+        )
+    return cfg
+
+
+def simulate(
+    mission: Mission,
+    *,
+    avoidance: bool | None = None,
+    ablation: bool = False,
+    duration: float | None = None,
+    spawn: NDArray[np.float64] | None = None,
+    record: bool = True,
+    record_rate: float = 100.0,
+    progress: Progress | None = None,
+) -> SimulationResult:
+    """Integrate the closed loop of ``mission``; returns metrics and (optionally) the record."""
+    cfg = law_config_for(mission, avoidance=avoidance, ablation=ablation)
+    P0 = mission.vehicles.spawn if spawn is None else np.asarray(spawn, dtype=float)
+    mission.validate_initial_errors(P0)
+    return _run(mission, cfg, P0, mission.make_disturbance(), duration, record, record_rate,
+                progress, [v.number for v in mission.vehicles.specs])
+
+
+def _run(
+    mission: Mission,
+    cfg: LawConfig,
+    P0: NDArray[np.float64],
+    disturbance: Any,
+    duration: float | None,
+    record: bool,
+    record_rate: float,
+    progress: Progress | None,
+    numbers: list[int],
+    track_intervals: bool = True,
+) -> SimulationResult:
+    n = P0.shape[0]
+    T = mission.duration if duration is None else duration
+    hc = 1.0 / mission.control_rate
+    nsub = mission.control_substeps
+    hp = hc / nsub
+    steps = math.floor(T * mission.control_rate + 1e-9) + 1
+    plant = Plant(P0, None, mission.vehicles.plant, disturbance)
+    law = FormationLaw(cfg)
+    law.start(0.0)
+    la = law.arrays
+    obstacles = mission.obstacles
+    m = obstacles.count
+    acc = MetricsAccumulator(
+        cfg.delta, cfg.gamma, cfg.position_envelope.rho_inf, cfg.position_envelope.settling_time,
+        obstacles.radius, a_max=cfg.controller.a_max, track_intervals=track_intervals,
+        vehicle_numbers=numbers,
+    )
+    every = max(1, round(mission.control_rate / record_rate)) if record else 0
+    n_rec = (steps - 1) // every + 1 if record else 0
+    rec = (np.zeros(n_rec), np.zeros((n_rec, 8, n, 3)), np.zeros((n_rec, 3, 3)),
+           np.zeros((n_rec, m, 3)), np.zeros((n_rec, n, m), dtype=np.bool_))
+    nf = substep_count(hc, cfg.filter)
+    hf = hc / nf
+    delay = mission.delay_steps
+    pending = np.zeros((delay, n, 3))
+    head = np.zeros(1, dtype=np.int64)
+    p = mission.vehicles.plant
+    has_d = disturbance is not None and disturbance.bound.any()
+    plant_c = np.array([hc, hp, nsub, p.lag, p.a_max, 1.0 if p.ground else 0.0,
+                        1.0 if has_d else 0.0, steps - 1])
+    law_arrays = (law.state.data, la.idx, la.w, la.D, la.b, la.Fb, la.fc, la.delta, la.gamma,  # type: ignore[union-attr]
+                  la.K1, la.K2, la.K3)
+    law_c = np.concatenate([[hf, la.v_max, 1.0 if la.feedforward else 0.0, la.a_max,
+                             la.avoid_form, la.a_printed], la.ac])
+    wP, wQ = plant.disturbance_weights(hp, nsub)
+    settle = np.ascontiguousarray(cfg.position_envelope.settling_time, dtype=float)
+    no_ref = np.zeros((0, 2, 3))
+    hist_on = track_intervals and m > 0
+    # Chunks bound the memory of the time tables (the disturbance table dominates).
+    chunk = max(1, min(steps, 2_000_000 // max(1, nsub * n * 3), 4096))
+    wall0 = time.perf_counter()
+    for k0 in range(0, steps, chunk):
+        k1 = min(steps, k0 + chunk)
+        ts = hc * np.arange(k0, k1)
+        sub_t = ((ts - hc)[:, None] + hf * np.arange(nf)).ravel()  # sub-steps of [t_(k-1), t_k)
+        ref_tab = np.empty((k1 - k0, nf, 2, 3))
+        ref_tab[:, :, 0] = cfg.reference.position(sub_t).reshape(-1, nf, 3)
+        ref_tab[:, :, 1] = cfg.reference.velocity(sub_t).reshape(-1, nf, 3)
+        d_sub = (np.ascontiguousarray(
+            disturbance((ts[:, None] + hp * np.arange(nsub)).ravel()).reshape(k1 - k0, nsub, n, 3))
+            if has_d else np.zeros((0, nsub, n, 3)))
+        tables = (ts, ref_tab, cfg.position_envelope.rho(ts), cfg.velocity_envelope.rho(ts),
+                  cfg.reference.position(ts), np.ascontiguousarray(obstacles.positions(ts)),
+                  obstacles.velocity, obstacles.radius, settle, wP, wQ, no_ref)
+        hist = np.zeros((k1 - k0 if hist_on else 0, n, m), dtype=np.bool_)
+        accs = (acc.max_xi1, acc.max_xi2, acc.violations1, acc.violations2, acc.final_error,
+                acc.min_distance, acc.collisions, acc.peak_accel, acc.saturated, acc.nonfinite,
+                acc.active_samples, hist, np.zeros(0))
+        run_ticks(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
+                  law_arrays, law_c, tables, accs, rec)
+        if hist_on:
+            acc.fold_activity(ts, hist)
+        if progress is not None:
+            progress(min(float(ts[-1]), T), T)
+    acc.samples, acc.t_first, acc.t_last = steps, 0.0, hc * (steps - 1)
+    wall = time.perf_counter() - wall0
+    traj = None
+    if record:
+        vec = rec[1]
+        traj = Trajectory(
+            t=rec[0], P=vec[:, 0], Q=vec[:, 1], u=vec[:, 2], q1=vec[:, 3], v=vec[:, 4],
+            xi1=vec[:, 5], xi2=vec[:, 6], u_avoid=vec[:, 7], rho1=rec[2][:, 0], rho2=rec[2][:, 1],
+            P_d=rec[2][:, 2], obstacles=rec[3], avoid_active=rec[4], delta=cfg.delta,
+            radii=obstacles.radius, dis_saf=cfg.avoidance.dis_saf if cfg.avoidance else 0.0,
+            settling_time=cfg.position_envelope.settling_time, vehicle_numbers=numbers,
+        )
+    metrics = acc.result()
+    metrics["mission"] = mission.name
+    metrics["control_rate"] = mission.control_rate
+    metrics["physics_rate"] = mission.physics_rate
+    metrics["delay_steps"] = delay
+    metrics["backend"] = backend()
+    metrics["wall_seconds"] = wall
+    metrics["realtime_factor"] = (T / wall) if wall > 0 else None
+    return SimulationResult(metrics, traj, wall, T)
+
+
+def simulate_batch(
+    mission: Mission,
+    seeds: int,
+    *,
+    seed_base: int = 0,
+    avoidance: bool | None = None,
+    duration: float | None = None,
+    progress: Progress | None = None,
+) -> SimulationResult:
+    """K random starts of ``mission`` in one vectorised run (block-diagonal graph)."""
+    if seeds < 1:
+        raise ValueError("seeds must be >= 1")
+    box = mission.vehicles.spawn_box
+    if box is None:
+        raise MissionError(
+            f"{mission.source}: vehicles.spawn: --seeds needs a random spawn box "
+            "(spawn = {{ kind = \"random\", low = [...], high = [...] }})"
+        )
+    n = mission.vehicles.count
+    cfg = law_config_for(mission, avoidance=avoidance)
+    starts = np.concatenate(
+        [random_spawn(box[0], box[1], n, seed_base + s) for s in range(seeds)], axis=0
+    )
+    # Widening is not allowed: every start must meet |e(0)| < rho0 like a single run.
+    e0 = starts - (cfg.reference.position(0.0) if cfg.filter_initial == "reference" else 0.0) \
+        - np.tile(cfg.delta, (seeds, 1))
+    if np.any(np.abs(e0) >= cfg.position_envelope.rho0):
+        raise MissionError(f"{mission.source}: vehicles.spawn: some random starts violate |e(0)| < rho0")
+    big = replace(
+        cfg,
+        graph=cfg.graph.replicate(seeds),
+        delta=np.tile(cfg.delta, (seeds, 1)),
+        gamma=np.tile(cfg.gamma, (seeds, 1)),
+    )
+    dist = mission.disturbance
+    if dist.kind == "paper":
+        disturbance = PaperDisturbance(n * seeds, indices=np.tile(np.arange(1, n + 1.0), seeds),
+                                       **dist.params)
+    else:
+        disturbance = dist.build(n * seeds)
+    numbers = list(range(1, n * seeds + 1))
+    res = _run(mission, big, starts, disturbance, duration, False, 0.0, progress, numbers,
+               track_intervals=False)
+    res.metrics = _batch_summary(res.metrics, seeds, n, seed_base)
+    res.metrics["mission"] = mission.name
+    return res
+
+
+def _batch_summary(m: dict[str, Any], seeds: int, n: int, seed_base: int) -> dict[str, Any]:
+    """Reduce K x N per-vehicle metrics to per-seed worst values and their distribution."""
+    veh = m["vehicles"]
+
+    def worst(key: str) -> NDArray[np.float64]:
+        a = np.array([[np.nan if v[key][ax] is None else v[key][ax] for ax in "xyz"] for v in veh])
+        return a.reshape(seeds, n, 3)
+
+    xi1, xi2, fin = worst("max_xi1"), worst("max_xi2"), worst("final_error")
+    rinf = np.array([veh[0]["rho_inf"][ax] for ax in "xyz"])
+    per_seed = {
+        "max_xi1": np.nanmax(xi1, axis=(1, 2)),
+        "max_xi2": np.nanmax(xi2, axis=(1, 2)),
+        "final_error_over_rho_inf": np.nanmax(fin / rinf, axis=(1, 2)),
+    }
+    min_d = np.array([[o["min_distance"] - o["radius"] for o in v["obstacles"]] or [np.inf]
+                      for v in veh]).reshape(seeds, n, -1).min(axis=(1, 2))
+
+    def dist(a: NDArray) -> dict[str, float]:
+        q = np.nanpercentile(a, [0, 50, 90, 99, 100])
+        return {"min": q[0], "p50": q[1], "p90": q[2], "p99": q[3], "max": q[4], "mean": float(np.nanmean(a))}
+
+    return {
+        "seeds": seeds,
+        "seed_base": seed_base,
+        "vehicles_per_seed": n,
+        "distribution": {k: dist(v) for k, v in per_seed.items()}
+        | {"min_clearance_to_radius": dist(min_d)},
+        "runs_with_violations": int(np.sum((per_seed["max_xi1"] >= 1) | (per_seed["max_xi2"] >= 1))),
+        "runs_not_settled": int(np.sum(~(per_seed["final_error_over_rho_inf"] < 1))),
+        "runs_with_collisions": int(np.sum(min_d < 0)),
+        "violations": m["violations"],
+        "collisions": m["collisions"],
+        "peak_accel": m["peak_accel"],
+        "wall_seconds": m["wall_seconds"],
+        "verdict": m["verdict"],
+    }
