@@ -166,3 +166,26 @@ def critical_xi(K1: float, K2: float, rho1_inf: float, rho2_inf: float, h: float
     rad = spectral_radius(closed_loop_matrices(2 * K1 / rho1_inf * g, 2 * K2 / rho2_inf * g, h, tau, delay))
     bad = np.flatnonzero(rad >= 1.0)
     return float(xs[bad[0]]) if bad.size else 1.0
+
+
+def gain_margin(K1: float, K2: float, rho1: NDArray[np.float64], rho2: NDArray[np.float64],
+                v_max: float, a_max: float, h: float, tau: float, delay: int,
+                points: int = 12, upper: float = 8.0) -> float:
+    """Largest factor by which every reachable local gain may grow with the loop still stable.
+
+    Scales both levels' gains together (saturation edges fixed); 1.0 means already unstable.
+    """
+    def stable(g: float) -> bool:
+        a = worst_case_radius("-", K1 * g, K2 * g, rho1, rho2, v_max * g, a_max * g, h, tau, delay,
+                              points)
+        return a.worst_radius < 1.0 and not a.unbounded
+
+    if not stable(1.0):
+        return 1.0
+    lo, hi = 1.0, upper
+    if stable(hi):
+        return hi
+    for _ in range(12):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo

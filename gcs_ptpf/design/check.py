@@ -1,0 +1,270 @@
+"""Pre-flight design check: does the mission's law hold on the real, sampled, saturated loop?
+
+The paper's guarantee (Theorem 2) is continuous-time with unbounded control. A MAVLink loop
+samples at 20-100 Hz, holds the command in between, and the vehicle gives ~10 m/s^2 behind an
+actuator lag. This check evaluates a mission *as it will be flown* (rate, a_max, lag and delay
+from the mission's ``[check]`` section or the command line) and reports:
+
+1. per axis, the worst-case spectral radius of the linearised sampled loop over every reachable
+   local gain, i.e. over ``|xi| in [0, 1)`` and the envelopes' whole sweep, with saturation
+   bounding the barrier's gain (:mod:`gcs_ptpf.design.sampled_loop`);
+2. the initial conditions: ``|e1(0)| < rho1(0)`` and the ``rho2(0)`` they require
+   (``e2(0) = Q(0) - v(0) - gamma``, with ``v(0)`` from (18));
+3. authority: the envelopes' fastest shrink against what the vehicle can do, ``|u(0)|`` and the
+   peak command of a simulated flight against ``a_max``;
+4. the graph (Assumption 1, Lemma 1) and the room the position envelope leaves for dodging;
+5. a closed-loop simulation of the mission as flown: violations, final errors, collisions.
+
+The verdict is "flyable" only if every check passes. See docs/sampled-design.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs_ptpf.core.envelope import barrier
+from gcs_ptpf.design.sampled_loop import AxisLoop, worst_case_radius
+from gcs_ptpf.mission import CheckSpec, Mission
+from gcs_ptpf.plant import PlantParams
+
+AXES = "XYZ"
+
+
+@dataclass
+class Finding:
+    """One check: a name, whether it passed, and the numbers behind it."""
+
+    name: str
+    ok: bool
+    detail: str
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CheckReport:
+    mission: str
+    platform: CheckSpec
+    axes: list[AxisLoop]
+    findings: list[Finding]
+    simulation: dict[str, Any] | None
+
+    @property
+    def flyable(self) -> bool:
+        return all(f.ok for f in self.findings)
+
+    @property
+    def verdict(self) -> str:
+        p = self.platform
+        where = f"at {p.rate:g} Hz / {p.a_max:g} m/s^2"
+        return f"flyable {where}" if self.flyable else f"not flyable {where}"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "mission": self.mission,
+            "platform": {"rate": self.platform.rate, "a_max": self.platform.a_max,
+                         "lag": self.platform.lag, "delay_steps": self.platform.delay_steps},
+            "verdict": self.verdict,
+            "flyable": self.flyable,
+            "axes": [
+                {"axis": a.axis, "worst_radius": a.worst_radius, "radius_at_rho_inf": a.radius_at_zero,
+                 "worst_k1": a.worst_k1, "worst_k2": a.worst_k2, "k1_range": list(a.k1_range),
+                 "k2_range": list(a.k2_range), "xi1_saturation_edge": a.xi1_edge,
+                 "xi2_saturation_edge": a.xi2_edge, "gain_unbounded": a.unbounded}
+                for a in self.axes
+            ],
+            "findings": [{"name": f.name, "ok": f.ok, "detail": f.detail, **_jsonable(f.values)}
+                         for f in self.findings],
+            "simulation": self.simulation,
+        }
+
+
+def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            v = None if math.isnan(v) else ("inf" if v > 0 else "-inf")
+        out[k] = v
+    return out
+
+
+def platform_for(mission: Mission, rate: float | None = None, a_max: float | None = None,
+                 lag: float | None = None, delay_steps: int | None = None) -> CheckSpec:
+    """The flight platform to check against: the mission's ``[check]``, overridden if given."""
+    c = mission.check
+    return replace(
+        c,
+        rate=c.rate if rate is None else rate,
+        a_max=c.a_max if a_max is None else a_max,
+        lag=c.lag if lag is None else lag,
+        delay_steps=c.delay_steps if delay_steps is None else delay_steps,
+    )
+
+
+def as_flown(mission: Mission, platform: CheckSpec) -> Mission:
+    """The mission with the platform's rate, acceleration limit, lag and delay substituted."""
+    physics = max(mission.physics_rate, platform.rate)
+    physics = platform.rate * max(1, round(physics / platform.rate))
+    veh = replace(mission.vehicles, plant=PlantParams(a_max=platform.a_max, lag=platform.lag,
+                                                      ground=mission.vehicles.plant.ground))
+    ctrl = replace(mission.law.controller, a_max=min(platform.a_max, mission.law.controller.a_max))
+    return replace(mission, control_rate=platform.rate, physics_rate=physics, vehicles=veh,
+                   law=replace(mission.law, controller=ctrl), delay_steps=platform.delay_steps)
+
+
+def initial_velocity_error(mission: Mission) -> NDArray[np.float64]:
+    """e2(0) = Q(0) - v(0) - gamma (15) with Q(0) = 0 and v(0) from (18): (N, 3)."""
+    law = mission.law
+    e1 = mission.initial_errors()
+    xi1 = e1 / law.position_envelope.rho0
+    v = -law.controller.K1 * barrier(xi1)
+    if law.controller.feedforward:
+        v = v + mission.reference.velocity(0.0)
+    n = np.linalg.norm(v, axis=1, keepdims=True)
+    vmax = law.controller.v_max
+    if math.isfinite(vmax):
+        v = v * np.minimum(1.0, vmax / np.maximum(n, 1e-300))
+    return -v - law.gamma
+
+
+def check_mission(
+    mission: Mission,
+    platform: CheckSpec | None = None,
+    *,
+    simulate_flight: bool = True,
+) -> CheckReport:
+    """Run every check of the module doc on ``mission`` as flown on ``platform``."""
+    p = platform or mission.check
+    law = mission.law
+    ctrl = law.controller
+    v_lim = min(ctrl.v_max, p.v_max)
+    a_lim = min(ctrl.a_max, p.a_max)
+    findings: list[Finding] = []
+
+    # 1. Sampled loop, per axis, over the envelopes' sweep and the barrier's reachable gain.
+    horizon = float(max(law.position_envelope.settling_time.max(),
+                        law.velocity_envelope.settling_time.max(), 1.0)) * 1.05
+    ts = np.linspace(0.0, horizon, 80)
+    rho1 = law.position_envelope.rho(ts)
+    rho2 = law.velocity_envelope.rho(ts)
+    h = 1.0 / p.rate
+    axes = [
+        worst_case_radius(AXES[k], float(ctrl.K1[k]), float(ctrl.K2[k]), rho1[:, k], rho2[:, k],
+                          v_lim, a_lim, h, p.lag, p.delay_steps)
+        for k in range(3)
+    ]
+    for a in axes:
+        if a.unbounded:
+            edge = "v" if a.xi1_edge >= 1 else "u"
+            detail = (f"axis {a.axis}: no saturation bounds the barrier's gain ({edge} is not limited),"
+                      f" so the sampled loop is unstable as |xi| -> 1 (radius {a.worst_radius:.3f}"
+                      f" at |xi| = 0.999; {a.radius_at_zero:.3f} at xi = 0, rho = rho_inf)")
+        else:
+            detail = (f"axis {a.axis}: worst spectral radius {a.worst_radius:.4f} at k1 = {a.worst_k1:.3g},"
+                      f" k2 = {a.worst_k2:.3g} 1/s (saturation edges |xi1| = {a.xi1_edge:.3f},"
+                      f" |xi2| = {a.xi2_edge:.3f}); {a.radius_at_zero:.4f} at xi = 0, rho = rho_inf")
+        findings.append(Finding(f"sampled loop {a.axis}", a.stable, detail,
+                                {"worst_radius": a.worst_radius}))
+
+    # 2. Initial conditions.
+    e1 = mission.initial_errors()
+    r1 = np.abs(e1).max(axis=0) / law.position_envelope.rho0
+    findings.append(Finding(
+        "initial position errors", bool(np.all(r1 < 1.0)),
+        "max |e1(0)| / rho1(0) per axis = " + _vec(r1), {"ratio": r1}))
+    e2 = initial_velocity_error(mission)
+    need = np.abs(e2).max(axis=0)
+    have = law.velocity_envelope.rho0
+    findings.append(Finding(
+        "required rho2(0)", bool(np.all(need < have)),
+        f"|e2(0)| = |v(0) + gamma| needs rho2(0) > {_vec(need)} m/s; the mission has {_vec(have)}",
+        {"required": need, "configured": have}))
+
+    # 3. Authority.
+    F1, F2 = mission.reference.bounds
+    dbar = mission.make_disturbance().bound
+    shrink1 = np.abs(law.position_envelope.rho_dot(ts)).max(axis=0)
+    shrink2 = np.abs(law.velocity_envelope.rho_dot(ts)).max(axis=0)
+    need_v = float(np.linalg.norm(shrink1 + F1))
+    findings.append(Finding(
+        "speed authority", need_v <= v_lim,
+        f"the position envelope shrinks at up to {_vec(shrink1)} m/s and the reference moves at up "
+        f"to {_vec(F1)} m/s: |need| = {need_v:.2f} m/s against v_max = {v_lim:g} m/s",
+        {"needed": need_v, "v_max": v_lim}))
+    need_a = float(np.linalg.norm(shrink2 + F2 + dbar))
+    findings.append(Finding(
+        "acceleration authority", need_a < p.a_max,
+        f"velocity envelope shrink {_vec(shrink2)} + reference accel {_vec(F2)} + disturbance "
+        f"{_vec(dbar)}: |need| = {need_a:.2f} m/s^2 against a_max = {p.a_max:g}",
+        {"needed": need_a, "a_max": p.a_max}))
+    u0 = float(np.max(np.linalg.norm(ctrl.K2 * barrier(e2 / have), axis=1)))
+    findings.append(Finding(
+        "initial command", u0 <= p.a_max,
+        f"|u(0)| = |K2 r2(xi2(0))| up to {u0:.2f} m/s^2 against a_max = {p.a_max:g}",
+        {"u0": u0}))
+
+    # 4. Graph and dodging room.
+    lem = law.graph.lemma1() if law.graph.count <= 2000 else None
+    if lem is not None:
+        findings.append(Finding(
+            "graph (Assumption 1, Lemma 1)", lem.holds,
+            f"every vehicle reachable from a pinned one; theta in [{lem.theta.min():.3g}, "
+            f"{lem.theta.max():.3g}], lambda_min(Q) = {lem.lambda_min_Q:.3g}",
+            {"lambda_min_Q": lem.lambda_min_Q}))
+    if mission.obstacles.count and law.avoidance is not None:
+        room = float(law.position_envelope.rho_inf.min() - mission.obstacles.radius.max())
+        findings.append(Finding(
+            "room to dodge", room > 0,
+            f"min rho1_inf - max obstacle radius = {room:.2f} m: the envelope (which the bounded "
+            "repulsion never overrides) must leave room to clear a bird crossing a slot",
+            {"room": room}))
+
+    # 5. Closed-loop simulation as flown.
+    sim = None
+    if simulate_flight:
+        from gcs_ptpf.sim.simulator import simulate
+
+        res = simulate(as_flown(mission, p), record=False)
+        m = res.metrics
+        raw_peak = float(m.get("raw_peak_accel") or m["peak_accel"])
+        sim = {
+            "violations": m["violations"], "collisions": m["collisions"],
+            "max_xi1": m["max_xi1"], "max_xi2": m["max_xi2"], "peak_accel": m["peak_accel"],
+            "raw_peak_accel": raw_peak, "verdict": m["verdict"],
+            "saturated_samples": int(sum(v["saturated_samples"] for v in m["vehicles"])),
+        }
+        v = m["verdict"]
+        findings.append(Finding(
+            "simulated flight", bool(v["envelopes_held"] and v["settled_within_rho_inf"]
+                                     and v["collision_free"] and v["all_finite"]),
+            f"{m['violations']} envelope violations, {m['collisions']} collision samples, max xi1 = "
+            f"{m['max_xi1']:.3f}, max xi2 = {m['max_xi2']:.3f}, settled within rho_inf: "
+            f"{v['settled_within_rho_inf']}", sim))
+        findings.append(Finding(
+            "predicted peak command", raw_peak <= p.a_max * 1.0001,
+            f"peak |u| before saturation in the simulated flight = {raw_peak:.2f} m/s^2 against "
+            f"a_max = {p.a_max:g} ({sim['saturated_samples']} saturated samples)", {"peak": raw_peak}))
+    return CheckReport(mission.name, p, axes, findings, sim)
+
+
+def _vec(a: NDArray[np.float64]) -> str:
+    return "[" + ", ".join(f"{x:.3g}" for x in np.asarray(a).ravel()) + "]"
+
+
+def format_report(report: CheckReport) -> str:
+    """Plain-text report (the command renders it with rich when on a terminal)."""
+    p = report.platform
+    lines = [f"design check: {report.mission} as flown at {p.rate:g} Hz, |u| <= {p.a_max:g} m/s^2,"
+             f" lag {p.lag:g} s, delay {p.delay_steps} sample(s)"]
+    for f in report.findings:
+        lines.append(f"  [{'ok' if f.ok else 'FAIL'}] {f.name}: {f.detail}")
+    lines.append(f"verdict: {report.verdict}")
+    return "\n".join(lines)

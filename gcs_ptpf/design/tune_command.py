@@ -1,0 +1,25 @@
+"""``gcs-ptpf tune MISSION.toml --rate HZ --a-max A``: propose a flyable set of gains/envelopes."""
+
+from __future__ import annotations
+
+import argparse
+
+from gcs_ptpf.design.check import platform_for
+from gcs_ptpf.design.tune import describe, tune
+from gcs_ptpf.mission import load_mission
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission TOML file (start, reference, graph are kept)")
+    parser.add_argument("--rate", type=float, help="control rate [Hz] (default: [check].rate)")
+    parser.add_argument("--a-max", type=float, help="acceleration limit [m/s^2] (default: [check])")
+    parser.add_argument("--lag", type=float, help="actuator lag [s] (default: [check].lag)")
+    parser.add_argument("--delay", type=int, help="transport delay [samples] (default: [check])")
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    platform = platform_for(mission, args.rate, args.a_max, args.lag, args.delay)
+    proposal = tune(mission, platform)
+    print(describe(proposal, platform))
+    return 0 if proposal is not None else 1
