@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcs_ptpf.core.envelope import Envelope
+from gcs_ptpf.core.envelope import Envelope, barrier
 from gcs_ptpf.design.check import CheckReport, check_mission, initial_velocity_error
 from gcs_ptpf.design.sampled_loop import gain_margin, worst_case_radius
 from gcs_ptpf.mission import CheckSpec, Mission
@@ -117,7 +117,9 @@ def tune(
             ts = np.linspace(0.0, float(law.position_envelope.settling_time.max()) * 1.05, 12)
             r1 = law.position_envelope.rho(ts)
             r2 = law.velocity_envelope.rho(ts)
-            if _stable(K1, K2, r1, r2, v_max, a_max, platform, margin):
+            e2 = initial_velocity_error(m)
+            u0 = np.linalg.norm(K2 * barrier(e2 / law.velocity_envelope.rho0), axis=1).max()
+            if u0 <= 0.9 * a_max and _stable(K1, K2, r1, r2, v_max, a_max, platform, margin):
                 good.append((4 * K1 * K2 / (rho1_inf * rho2_inf), m, (K1, K2, r1, r2, v_max)))
         good.sort(key=lambda x: -x[0])
         for _score, m, (K1, K2, r1, r2, v_max) in good[:verify]:
