@@ -35,7 +35,7 @@ from gcs_ptpf.frames import (
     enu_from_ned,
     geodetic_from_enu,
 )
-from gcs_ptpf.tlog.modes import is_armed, mode_name
+from gcs_ptpf.mavlink.modes import is_armed, mode_name
 
 if TYPE_CHECKING:
     from gcs_ptpf.tlog.reader import MessageTable, TelemetryLog

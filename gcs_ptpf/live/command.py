@@ -1,0 +1,137 @@
+"""``gcs-ptpf run MISSION.toml``: fly a mission over MAVLink (PX4 offboard / ArduPilot guided)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from gcs_ptpf.errors import StartupError
+from gcs_ptpf.live.runner import LiveRunner, RunOptions, RunResult, write_sidecar
+from gcs_ptpf.live.status import StatusView
+from gcs_ptpf.mavlink.link import VehicleLink
+from gcs_ptpf.mission import Mission, load_mission
+from gcs_ptpf.tlog.writer import TlogWriter
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission TOML file")
+    parser.add_argument("--out", type=Path, help="output folder (default out/run-<mission>-<time>)")
+    parser.add_argument("--endpoint", action="append", default=[], metavar="N=CONN",
+                        help="override vehicle N's pymavlink connection string (repeatable)")
+    parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default=None,
+                        help="override the autopilot of every vehicle (default: detect)")
+    parser.add_argument("--speedup", type=float, default=1.0,
+                        help="the vehicles' clock runs this much faster than real time (SITL)")
+    parser.add_argument("--clock", choices=("wall", "vehicle"), default=None,
+                        help="mission time source (default: vehicle when --speedup != 1)")
+    parser.add_argument("--widen-rho0", action="store_true",
+                        help="widen rho0 to cover the initial errors instead of refusing to start")
+    parser.add_argument("--land", action="store_true", help="land every vehicle at the end")
+    parser.add_argument("--duration", type=float, help="fly at most this long [mission s]")
+    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto")
+
+
+def open_links(mission: Mission, recorder: Any, endpoints: dict[int, str] | None = None,
+               autopilot: str | None = None) -> list[VehicleLink]:
+    """One :class:`VehicleLink` per vehicle, from the mission (and overrides)."""
+    endpoints = endpoints or {}
+    links = []
+    try:
+        for i, spec in enumerate(mission.vehicles.specs):
+            ep = endpoints.get(spec.number) or mission.flight.endpoint_for(i, spec.endpoint)
+            ap = autopilot if autopilot not in (None, "auto") else (
+                spec.autopilot if spec.autopilot != "auto" else None)
+            links.append(VehicleLink(i, ep, spec.sysid, mission.flight.gcs_system_id, ap, recorder))
+    except (ConnectionError, ValueError) as exc:
+        for link in links:
+            link.close()
+        raise StartupError(str(exc)) from exc
+    return links
+
+
+@contextlib.contextmanager
+def recording(path: Path) -> Iterator[TlogWriter]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    w = TlogWriter(path)
+    try:
+        yield w
+    finally:
+        w.close()
+
+
+def fly(mission: Mission, links: list[VehicleLink], options: RunOptions, writer: TlogWriter,
+        status: str = "auto") -> tuple[RunResult, LiveRunner]:
+    """Run the live loop with a status view; the links are closed afterwards."""
+    runner = LiveRunner(mission, links, options, writer)
+    view = StatusView(status)
+    runner.status_cb = view.update
+    try:
+        with view:
+            result = runner.run()
+    finally:
+        for link in links:
+            link.close()
+    return result, runner
+
+
+def write_outputs(out: Path, result: RunResult, runner: LiveRunner, figures: bool) -> dict[str, Path]:
+    from gcs_ptpf.sim.outputs import write_run_outputs
+
+    a_max = runner.mission.law.controller.a_max
+    metrics = result.metrics_truth or result.metrics
+    traj = result.truth_trajectory or result.trajectory
+    paths = write_run_outputs(out, metrics, traj, a_max=a_max, figures=figures)
+    if result.metrics_truth is not None:
+        from gcs_ptpf.metrics import write_metrics
+
+        paths["metrics_telemetry"] = write_metrics(result.metrics, out / "metrics_telemetry.json")
+    if result.tlog_path is not None:
+        side = Path(str(result.tlog_path) + ".json")
+        write_sidecar(runner, side)
+        paths["tlog"] = result.tlog_path
+        paths["sidecar"] = side
+    return paths
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    mission = load_mission(args.mission)
+    out = args.out or Path("out") / f"run-{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    endpoints = {}
+    for item in args.endpoint:
+        num, _, conn = item.partition("=")
+        if not num.isdigit() or not conn:
+            raise StartupError(f"--endpoint {item!r}: expected N=CONNECTION, e.g. 1=udpin:0.0.0.0:14540")
+        endpoints[int(num)] = conn
+    clock = args.clock or ("vehicle" if args.speedup != 1.0 else "wall")
+    tlog = out / "run.tlog"
+    with recording(tlog) as writer:
+        links = open_links(mission, writer.write, endpoints, args.autopilot)
+        opts = RunOptions(speedup=args.speedup, clock=clock, widen_rho0=args.widen_rho0,
+                          land=True if args.land else None, duration=args.duration, tlog_path=tlog)
+        result, runner = fly(mission, links, opts, writer, args.status)
+    paths = write_outputs(out, result, runner, not args.no_figures)
+    _summary(result, paths)
+    return 0
+
+
+def _summary(result: RunResult, paths: dict[str, Path]) -> None:
+    m = result.metrics_truth or result.metrics
+    v = m["verdict"]
+    print(f"{m['ticks']} ticks ({m['missed_ticks']} missed), stop: {m['stop_reason']}; judged from "
+          f"{m['judged_from']}: violations {m['violations']}, collisions {m['collisions']}, max xi1 "
+          f"{m['max_xi1']:.3f}, max xi2 {m['max_xi2']:.3f}, settled {v['settled_within_rho_inf']}",
+          file=sys.stdout)
+    for out_v in m.get("vehicles_out", []):
+        print(f"  vehicle {out_v['vehicle']} put on hold at t = {out_v['t']:.2f} s: {out_v['reason']}")
+    for name, p in paths.items():
+        if name in ("metrics", "metrics_telemetry", "tlog", "trajectory_npz") or name.startswith("fig"):
+            pass
+    print("wrote: " + ", ".join(str(p) for p in sorted({str(p) for p in paths.values()})))

@@ -1,0 +1,87 @@
+"""``gcs-ptpf demo``: fly the flyable paper mission against bundled mock vehicles.
+
+Starts a :class:`sitl_mock.MockSwarm` for ``mission_configs/paper_flight.toml`` in this process
+(its own thread, real UDP sockets on loopback, sped up), flies the mission through
+:class:`~gcs_ptpf.live.runner.LiveRunner` exactly as against real vehicles, and writes
+``metrics.json`` (judged from the mock's ground truth), ``metrics_telemetry.json`` (judged from
+what the ground station received), the figures, the trajectory and the two-way ``run.tlog``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from gcs_ptpf.live.command import fly, open_links, recording, write_outputs
+from gcs_ptpf.live.runner import RunOptions, RunResult
+from gcs_ptpf.mission import Mission, load_mission
+
+#: mission_configs/ next to the package (an editable install or a source checkout)
+MISSIONS = Path(__file__).resolve().parents[2] / "mission_configs"
+DEFAULT_SPEEDUP = 4.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mission", type=Path, default=MISSIONS / "paper_flight.toml")
+    parser.add_argument("--out", type=Path, default=Path("out/demo"))
+    parser.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP,
+                        help=f"simulated time per wall second (default {DEFAULT_SPEEDUP:g})")
+    parser.add_argument("--realtime", action="store_true", help="fly at 1x")
+    parser.add_argument("--duration", type=float, help="fly at most this long [mission s]")
+    parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
+                        help="mock autopilot for every vehicle (default: the mission's, PX4)")
+    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto")
+
+
+def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | None = None,
+             autopilot: str | None = None, figures: bool = True, status: str = "auto",
+             **mock_options: object) -> RunResult:
+    """Fly ``mission`` against an in-process mock swarm; write the outputs into ``out``."""
+    from sitl_mock import MockSwarm
+
+    kwargs: dict[str, object] = {"speedup": speedup, "telemetry_rate": mission.flight.rate}
+    if autopilot:
+        kwargs["autopilot"] = autopilot
+    if autopilot == "ardupilot":
+        kwargs["transport"] = "both"
+    kwargs.update(mock_options)
+    swarm = MockSwarm.from_mission(mission, **kwargs)
+    tlog = out / "run.tlog"
+    with swarm, recording(tlog) as writer:
+        endpoints = {}
+        for i, spec in enumerate(mission.vehicles.specs):
+            if autopilot == "ardupilot":
+                endpoints[spec.number] = f"tcp:127.0.0.1:{swarm.tcp_port(i)}"
+            else:
+                endpoints[spec.number] = f"udpin:127.0.0.1:{swarm.send_port(i)}"
+        links = open_links(mission, writer.write, endpoints)
+
+        def truth() -> tuple[float, object, object]:
+            tr = swarm.truth()
+            return tr.t, tr.positions, tr.velocities
+
+        opts = RunOptions(speedup=speedup, clock="vehicle", duration=duration, tlog_path=tlog,
+                          truth=truth)  # type: ignore[arg-type]
+        result, runner = fly(mission, links, opts, writer, status)
+    paths = write_outputs(out, result, runner, figures)
+    result.tick_stats["paths"] = {k: str(v) for k, v in paths.items()}
+    return result
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = load_mission(args.mission)
+    speedup = 1.0 if args.realtime else args.speedup
+    result = run_demo(mission, args.out, speedup, duration=args.duration, autopilot=args.autopilot,
+                      figures=not args.no_figures, status=args.status)
+    m = result.metrics_truth or result.metrics
+    v = m["verdict"]
+    ok = v["envelopes_held"] and v["settled_within_rho_inf"] and v["collision_free"]
+    print(f"demo: {mission.name} at {speedup:g}x, {m['ticks']} ticks ({m['missed_ticks']} missed); "
+          f"judged from the mock's ground truth: violations {m['violations']}, collisions "
+          f"{m['collisions']}, max |e|/rho {m['max_xi1']:.3f} (position) {m['max_xi2']:.3f} "
+          f"(velocity), settled within rho_inf {v['settled_within_rho_inf']} -> "
+          f"{'PASS' if ok else 'FAIL'}")
+    print(f"outputs in {args.out}/: metrics.json, metrics_telemetry.json, figures (*.png), "
+          "trajectory.npz/.csv, run.tlog (+ run.tlog.json)")
+    return 0 if ok else 1

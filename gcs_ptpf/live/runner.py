@@ -1,0 +1,591 @@
+"""The live loop: telemetry in, the control core, acceleration setpoints out, safely.
+
+One thread, one ``selectors`` loop over every vehicle's link. Phases:
+
+1. **connect**: wait for every vehicle's heartbeat (error naming the missing vehicles);
+2. **localise**: ask for LOCAL_POSITION_NED at the loop rate (MAV_CMD_SET_MESSAGE_INTERVAL) and
+   for GPS_GLOBAL_ORIGIN / HOME_POSITION (MAV_CMD_REQUEST_MESSAGE), place each vehicle's local
+   frame in the mission frame (:class:`~gcs_ptpf.frames.VehicleFrames`), and check
+   ``|e(0)| < rho0`` per vehicle and axis (refuse, or widen rho0 if told to);
+3. **handshake** per vehicle (:mod:`gcs_ptpf.live.session`): PX4 stream, arm, OFFBOARD;
+   ArduPilot GUIDED, arm, take-off;
+4. **mission**: at every tick of mission time, the latest state of each vehicle -> the control
+   core (:class:`~gcs_ptpf.core.law.FormationLaw`, the simulator's law) -> one setpoint per vehicle;
+   supervision (telemetry timeout, geofence, non-finite commands) puts a vehicle on hold;
+5. **stop**: at the mission's end, on Ctrl-C or SIGTERM: every vehicle to Hold (PX4) or
+   BRAKE then LOITER (ArduPilot), and optionally land.
+
+Every message received and sent goes to the two-way .tlog; a sidecar ``<log>.json`` records what
+the replay needs to reproduce every setpoint (the resolved frames, the tick rate, widened
+envelopes).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import selectors
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs_ptpf.core.envelope import Envelope
+from gcs_ptpf.core.law import FormationLaw, LawOutput, Obstacles
+from gcs_ptpf.errors import StartupError
+from gcs_ptpf.frames import Geodetic, VehicleFrames, enu_from_geodetic
+from gcs_ptpf.live.clock import VehicleClock, WallClock
+from gcs_ptpf.live.session import VehicleSession
+from gcs_ptpf.mavlink.autopilot import MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION, MSG_LOCAL_POSITION_NED
+from gcs_ptpf.mavlink.link import VehicleLink
+from gcs_ptpf.metrics import MetricsAccumulator
+from gcs_ptpf.mission import Mission
+from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
+
+log = logging.getLogger("gcs_ptpf.live")
+
+TruthSource = Callable[[], tuple[float, NDArray[np.float64], NDArray[np.float64]]]
+
+
+@dataclass
+class RunOptions:
+    """How to run a mission live. Defaults fly real vehicles at 1x on the wall clock."""
+
+    speedup: float = 1.0  # the vehicles' clock runs this much faster than the wall clock
+    clock: str = "wall"  # "wall" or "vehicle" (mission time from telemetry time_boot_ms)
+    widen_rho0: bool = False
+    land: bool | None = None  # None: the mission's flight.end_action
+    duration: float | None = None
+    tlog_path: Path | None = None
+    truth: TruthSource | None = None  # ground truth to judge by (mock vehicles)
+    status: str = "auto"  # "auto", "rich", "line", "none"
+    startup_timeout: float = 60.0  # wall seconds for the whole start-up
+    stop_timeout: float = 10.0  # wall seconds to get every vehicle into its stop mode
+    install_signal_handlers: bool = True
+    stop_event: threading.Event | None = None
+
+
+@dataclass
+class VehicleHealth:
+    active: bool = True
+    reason: str = ""
+    lost_at: float | None = None
+
+
+@dataclass
+class RunResult:
+    metrics: dict[str, Any]
+    metrics_truth: dict[str, Any] | None
+    trajectory: Trajectory | None
+    truth_trajectory: Trajectory | None
+    events: list[dict[str, Any]]
+    ticks: int
+    missed_ticks: int
+    tlog_path: Path | None
+    tick_stats: dict[str, Any] = field(default_factory=dict)
+
+
+class LiveRunner:
+    """Fly ``mission`` over ``links`` (one per vehicle, in mission order)."""
+
+    def __init__(self, mission: Mission, links: list[VehicleLink], options: RunOptions | None = None,
+                 writer: Any = None) -> None:
+        if len(links) != mission.vehicles.count:
+            raise StartupError(f"{len(links)} links for {mission.vehicles.count} vehicles")
+        self.mission = mission
+        self.links = links
+        self.opt = options or RunOptions()
+        self.writer = writer
+        self.rate = mission.flight.rate
+        self.h = 1.0 / self.rate
+        self.events: list[dict[str, Any]] = []
+        self.stop_reason: str | None = None
+        self._stop = self.opt.stop_event or threading.Event()
+        self._sel = selectors.DefaultSelector()
+        for link in links:
+            fd = link.fileno()
+            if fd >= 0:
+                self._sel.register(fd, selectors.EVENT_READ, link)
+        self.clock: WallClock | VehicleClock = (
+            VehicleClock(self.opt.speedup) if self.opt.clock == "vehicle" else WallClock(self.opt.speedup))
+        if isinstance(self.clock, VehicleClock):
+            links[0].on_local = lambda link, s: self.clock.observe(s.time_boot_ms, s.received)
+            for other in links[1:]:
+                other.on_local = self._fallback_clock
+        self.sessions = [
+            VehicleSession(link, mission.flight.takeoff_height, mission.flight.stream_before_offboard,
+                           autopilot_takeoff=mission.flight.takeoff == "autopilot")
+            for link in links
+        ]
+        self.health = [VehicleHealth() for _ in links]
+        self.frames: VehicleFrames | None = None
+        self.law: FormationLaw | None = None
+        self._last_hb = -math.inf
+        self.tick_times: list[float] = []
+        self.latencies: list[float] = []
+        self.core_times: list[float] = []
+        self.status_cb: Callable[[LiveRunner, LawOutput | None, float], None] | None = None
+
+    def _fallback_clock(self, link: VehicleLink, s: Any) -> None:
+        # The reference vehicle (the first) is silent: keep the clock alive from the others.
+        ref = self.links[0].local
+        if ref is None or (s.received - ref.received) * self.opt.speedup > 0.2:
+            self.clock.observe(s.time_boot_ms, s.received)
+
+    # --- plumbing ------------------------------------------------------------------------
+
+    def event(self, kind: str, vehicle: int | None = None, **info: Any) -> None:
+        e = {"t_wall": time.time(), "kind": kind, **({"vehicle": vehicle} if vehicle else {}), **info}
+        self.events.append(e)
+        log.info("%s %s", kind, {k: v for k, v in e.items() if k not in ("t_wall", "kind")})
+
+    def pump(self, timeout: float) -> None:
+        """Wait up to ``timeout`` wall seconds for input, then read everything available."""
+        if timeout > 0:
+            for key, _ in self._sel.select(timeout):
+                key.data.poll()
+        for link in self.links:
+            link.poll()
+        now = time.monotonic()
+        if now - self._last_hb >= 1.0:
+            self._last_hb = now
+            for link in self.links:
+                link.send_heartbeat()
+
+    def stopped(self) -> bool:
+        return self._stop.is_set()
+
+    def request_stop(self, reason: str = "stop requested") -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+        self._stop.set()
+
+    # --- phases --------------------------------------------------------------------------
+
+    def connect(self) -> None:
+        deadline = time.monotonic() + self.mission.flight.heartbeat_timeout
+        while time.monotonic() < deadline and not self.stopped():
+            self.pump(0.05)
+            if all(link.heartbeat is not None for link in self.links):
+                break
+        missing = [link for link in self.links if link.heartbeat is None]
+        if missing:
+            names = ", ".join(f"vehicle {link.index + 1} (system {link.sysid} on {link.endpoint})"
+                              for link in missing)
+            raise StartupError(f"no heartbeat after {self.mission.flight.heartbeat_timeout:g} s from {names}")
+        for link in self.links:
+            ap = link.autopilot
+            if ap not in ("px4", "ardupilot"):
+                raise StartupError(f"vehicle {link.index + 1}: unsupported {ap} (PX4 or ArduPilot only)")
+            self.event("connected", link.index + 1, autopilot=ap, mode=link.heartbeat.mode if link.heartbeat else "")
+
+    def localise(self) -> None:
+        specs = self.mission.vehicles.specs
+        need_origin = [s.local_offset is None and s.local_origin is None for s in specs]
+        deadline = time.monotonic() + 15.0
+        last_req = -math.inf
+        while not self.stopped():
+            now = time.monotonic()
+            if now - last_req > 1.0:
+                last_req = now
+                for link, need in zip(self.links, need_origin, strict=True):
+                    if link.local is None or link.rate_hz < 0.5 * self.rate:
+                        link.request_interval(MSG_LOCAL_POSITION_NED, self.rate)
+                    if need and link.origin is None:
+                        link.request_message(MSG_GPS_GLOBAL_ORIGIN)
+                        link.request_message(MSG_HOME_POSITION)
+            self.pump(0.05)
+            have = [link.local is not None and (link.origin is not None or not need)
+                    for link, need in zip(self.links, need_origin, strict=True)]
+            if all(have) and self.clock.ready:
+                break
+            if now > deadline:
+                lacking = []
+                for link, need in zip(self.links, need_origin, strict=True):
+                    if link.local is None:
+                        lacking.append(f"vehicle {link.index + 1}: no LOCAL_POSITION_NED")
+                    elif need and link.origin is None:
+                        lacking.append(f"vehicle {link.index + 1}: no GPS_GLOBAL_ORIGIN (give "
+                                       "vehicle.local_origin or local_offset if it has no GPS)")
+                raise StartupError("; ".join(lacking))
+        self.frames = self._build_frames()
+
+    def _build_frames(self) -> VehicleFrames:
+        mo = self.mission.origin
+        rots, offs = [], []
+        for link, spec in zip(self.links, self.mission.vehicles.specs, strict=True):
+            if spec.local_offset is not None:
+                f = VehicleFrames.from_offsets([spec.local_offset])
+            else:
+                origin = spec.local_origin or link.origin
+                assert origin is not None
+                f = VehicleFrames.from_origins([origin], mo)
+            rots.append(f.rotations[0])
+            offs.append(f.offsets[0])
+        frames = VehicleFrames(np.array(rots), np.array(offs))
+        for i, o in enumerate(offs):
+            self.event("frame", i + 1, origin_enu=[round(float(x), 3) for x in o])
+        return frames
+
+    def states(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Latest mission-frame positions, velocities (N, 3) and telemetry ages (N,) [mission s]."""
+        n = len(self.links)
+        ned_p = np.zeros((n, 3))
+        ned_v = np.zeros((n, 3))
+        age = np.full(n, math.inf)
+        now = time.monotonic()
+        shared = isinstance(self.clock, VehicleClock)
+        t_now = self.clock.now() if shared else 0.0
+        for i, link in enumerate(self.links):
+            s = link.local
+            if s is not None:
+                ned_p[i] = s.position
+                ned_v[i] = s.velocity
+                # Mock swarms share one simulated clock: judge age on it (a slow mock is not a
+                # lost one). Real vehicles boot at different times: judge by receive time.
+                age[i] = (t_now - s.time_boot_ms * 1e-3) if shared else (now - s.received) * self.opt.speedup
+        assert self.frames is not None
+        return self.frames.position_to_mission(ned_p), self.frames.vector_to_mission(ned_v), age
+
+    def check_initial(self) -> None:
+        """|e1(0)| < rho0 per vehicle and axis, with the filters' initial state (Theorem 2)."""
+        P, _Q, _age = self.states()
+        m = self.mission
+        e = m.initial_errors(P)
+        rho0 = m.law.position_envelope.rho0
+        bad = np.argwhere(np.abs(e) >= rho0)
+        if not bad.size:
+            return
+        if not (self.opt.widen_rho0 or m.flight.widen_rho0):
+            items = "; ".join(f"vehicle {i + 1} axis {'XYZ'[p]}: |e1(0)| = {abs(e[i, p]):.2f} m >= "
+                              f"rho0 = {rho0[p]:.2f} m" for i, p in bad)
+            raise StartupError("initial formation errors exceed the envelope (the guarantee needs "
+                               f"|e(0)| < rho0): {items}; move the vehicles or run with --widen-rho0")
+        widened = np.maximum(rho0, np.abs(e).max(axis=0) * 1.1 + 0.1)
+        pe = m.law.position_envelope
+        env = Envelope.create(widened, pe.rho_inf, pe.l, pe.settling_time)
+        self.mission = replace(m, law=replace(m.law, position_envelope=env))
+        self.event("widened_rho0", rho0=widened.tolist())
+
+    def warm_up(self) -> None:
+        """Run the control core and the metrics once before take-off: the first call of a
+        compiled kernel loads (or compiles) it, which must not stall the first ticks."""
+        P, Q, _age = self.states()
+        law = FormationLaw(self.mission.law)
+        law.start(0.0)
+        obs = self.mission.obstacles
+        for t in (0.0, self.h):
+            out = law.step(t, P, Q, obs.at(t) if obs.count else None)
+        acc = self._accumulator()
+        acc.update(0.0, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, self.mission.reference.position(0.0),
+                   out.u, obs.at(0.0).position if obs.count else None, out.avoid_active,
+                   out.saturated, out.nonfinite, out.raw_norm)
+        self.frames.vector_to_local(out.u)  # type: ignore[union-attr]
+
+    def handshake(self) -> None:
+        now = time.monotonic()
+        for s in self.sessions:
+            s.begin_start(now)
+        deadline = now + self.opt.startup_timeout
+        next_tick = time.monotonic()
+        while not self.stopped():
+            self.pump(max(0.0, next_tick - time.monotonic()))
+            if time.monotonic() < next_tick:
+                continue
+            next_tick += self.h / self.opt.speedup
+            mission_now = self.clock.now()
+            for s in self.sessions:
+                if s.streams:
+                    s.link.send_accel_setpoint(0, (0.0, 0.0, 0.0))
+                s.advance(time.monotonic(), mission_now)
+            failed = [s.error for s in self.sessions if s.failed]
+            if failed:
+                raise StartupError("; ".join(str(f) for f in failed))
+            if all(s.ready for s in self.sessions):
+                break
+            if time.monotonic() > deadline:
+                slow = ", ".join(f"vehicle {s.link.index + 1} in {s.phase}" for s in self.sessions
+                                 if not s.ready)
+                raise StartupError(f"start-up did not finish in {self.opt.startup_timeout:g} s: {slow}")
+        for s in self.sessions:
+            self.event("ready", s.link.index + 1, mode=s.link.heartbeat.mode if s.link.heartbeat else "")
+
+    # --- mission -------------------------------------------------------------------------
+
+    def fly(self) -> tuple[MetricsAccumulator, MetricsAccumulator | None, TrajectoryRecorder,
+                           TrajectoryRecorder | None, int, int]:
+        m = self.mission
+        law = FormationLaw(m.law)
+        law.start(0.0)
+        self.law = law
+        n = len(self.links)
+        obstacles = m.obstacles
+        acc = self._accumulator()
+        acc_truth = self._accumulator() if self.opt.truth is not None else None
+        rec = TrajectoryRecorder(n, obstacles.count, 1024)
+        rec_truth = TrajectoryRecorder(n, obstacles.count, 1024) if acc_truth is not None else None
+        duration = self.opt.duration or m.duration
+        t0 = self.clock.now()
+        self._mark_start(t0)
+        k = 0
+        ticks = missed = 0
+        last_status = -math.inf
+        fence_lo, fence_hi = m.flight.geofence_min, m.flight.geofence_max
+        seen = [0] * n
+        timeout = m.flight.telemetry_timeout
+        while not self.stopped():
+            t_k = k * self.h
+            if t_k > duration + 1e-9:
+                self.request_stop("mission complete")
+                break
+            # Tick at mission time t_k, as soon as every active vehicle's telemetry sample for it
+            # has arrived (a sample-synchronous loop: the state is fresh when the command leaves);
+            # at the latest a quarter period after t_k if some vehicle is silent.
+            self._wait_for_tick(t0 + t_k, seen)
+            if self.stopped():
+                break
+            now_m = self.clock.now() - t0
+            late = int(math.floor((now_m - t_k) / self.h + 1e-9))
+            if late >= 1:  # fell behind: skip to the latest tick rather than fly late
+                missed += late
+                k += late
+                t_k = k * self.h
+                if t_k > duration + 1e-9:
+                    self.request_stop("mission complete")
+                    break
+            seen = [link.local.seq if link.local is not None else 0 for link in self.links]
+            tick_wall0 = time.perf_counter()
+            P, Q, age = self.states()
+            obs = obstacles.at(t_k) if obstacles.count else None
+            obs = self._with_adsb(obs, t_k)
+            c0 = time.perf_counter()
+            out = law.step(t_k, P, Q, obs)
+            self.core_times.append(time.perf_counter() - c0)
+            self._supervise(t_k, P, age, out, timeout, fence_lo, fence_hi)
+            self._send(t_k, out)
+            self.tick_times.append(time.perf_counter() - tick_wall0)
+            for link in self.links:
+                if link.local is not None:
+                    self.latencies.append(time.monotonic() - link.local.received)
+            P_d = m.reference.position(t_k)
+            o_pos = obs.position if obs is not None else None
+            acc.update(t_k, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u, o_pos,
+                       out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+            self._record(rec, t_k, P, Q, out, P_d, obs)
+            if acc_truth is not None and rec_truth is not None and self.opt.truth is not None:
+                _tt, Pt, Qt = self.opt.truth()
+                acc_truth.update(t_k, Pt, Qt, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
+                                 o_pos, out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+                self._record(rec_truth, t_k, Pt, Qt, out, P_d, obs)
+            ticks += 1
+            if self.status_cb is not None and time.monotonic() - last_status > 0.25:
+                last_status = time.monotonic()
+                self.status_cb(self, out, t_k)
+            k += 1
+        return acc, acc_truth, rec, rec_truth, ticks, missed
+
+    def _wait_for_tick(self, t_tick: float, seen: list[int]) -> None:
+        grace = 0.25 * self.h
+        while not self.stopped():
+            now = self.clock.now()
+            fresh = all(not hl.active or (link.local is not None and link.local.seq > seen[i])
+                        for i, (link, hl) in enumerate(zip(self.links, self.health, strict=True)))
+            if (fresh and now >= t_tick - 0.5 * self.h) or now >= t_tick + grace:
+                return
+            target = t_tick - 0.5 * self.h if not fresh and now < t_tick - 0.5 * self.h else t_tick + grace
+            wait = self.clock.wall_at(target) - time.monotonic()
+            self.pump(min(max(wait, 0.0), 0.005) if wait > 0 else 0.0005)
+
+    def _accumulator(self) -> MetricsAccumulator:
+        law = self.mission.law
+        return MetricsAccumulator(
+            law.delta, law.gamma, law.position_envelope.rho_inf, law.position_envelope.settling_time,
+            self.mission.obstacles.radius, a_max=law.controller.a_max,
+            vehicle_numbers=[s.number for s in self.mission.vehicles.specs])
+
+    def _record(self, rec: TrajectoryRecorder, t: float, P: NDArray, Q: NDArray, out: LawOutput,
+                P_d: NDArray, obs: Obstacles | None) -> None:
+        m = self.mission.obstacles.count
+        rec.append(t, P=P, Q=Q, u=out.u, q1=out.q1, v=out.terms.v, xi1=out.terms.xi1,
+                   xi2=out.terms.xi2, u_avoid=out.u_avoid, rho1=out.rho1, rho2=out.rho2, P_d=P_d,
+                   obstacles=obs.position[:m] if obs is not None else np.zeros((m, 3)),
+                   avoid_active=out.avoid_active[:, :m])
+
+    def _with_adsb(self, obs: Obstacles | None, t: float) -> Obstacles | None:
+        if not self.mission.flight.adsb_obstacles:
+            return obs
+        pos, vel = [], []
+        now = time.monotonic()
+        seen: set[int] = set()
+        for link in self.links:
+            for icao, (when, msg) in list(link.adsb.items()):
+                if icao in seen or (now - when) * self.opt.speedup > 5.0:
+                    continue
+                seen.add(icao)
+                try:
+                    g = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3)
+                except ValueError:
+                    continue
+                pos.append(enu_from_geodetic(g.lat, g.lon, g.alt, self.mission.origin))
+                hd = math.radians(msg.heading * 1e-2)
+                sp = msg.hor_velocity * 1e-2
+                vel.append([sp * math.sin(hd), sp * math.cos(hd), -msg.ver_velocity * 1e-2])
+        if not pos:
+            return obs
+        r = np.full(len(pos), self.mission.flight.adsb_radius)
+        if obs is None:
+            return Obstacles(np.array(pos), np.array(vel), r)
+        return Obstacles(np.vstack([obs.position, pos]), np.vstack([obs.velocity, vel]),
+                         np.concatenate([obs.radius, r]))
+
+    def _supervise(self, t: float, P: NDArray, age: NDArray, out: LawOutput, timeout: float,
+                   lo: NDArray, hi: NDArray) -> None:
+        for i, hl in enumerate(self.health):
+            if not hl.active:
+                continue
+            reason = None
+            if age[i] > timeout:
+                reason = f"telemetry lost ({age[i]:.2f} s old > {timeout:g} s)"
+            elif np.any(P[i] < lo) or np.any(P[i] > hi):
+                reason = f"left the geofence at {np.round(P[i], 2).tolist()}"
+            elif out.nonfinite[i]:
+                reason = "non-finite command"
+            if reason:
+                hl.active, hl.reason, hl.lost_at = False, reason, t
+                self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason)
+                self.sessions[i].begin_stop(time.monotonic(), land=False)
+
+    def _send(self, t: float, out: LawOutput) -> None:
+        assert self.frames is not None
+        ned = self.frames.vector_to_local(out.u)
+        ms = round(t * 1000.0)
+        now = time.monotonic()
+        for i, link in enumerate(self.links):
+            if self.health[i].active:
+                a = ned[i]
+                if np.all(np.isfinite(a)):
+                    link.send_accel_setpoint(ms, (float(a[0]), float(a[1]), float(a[2])))
+            else:
+                self.sessions[i].advance(now, 0.0)  # its hold request, with retries
+
+    def _mark_start(self, t0: float) -> None:
+        self.event("mission_start", clock=round(t0, 6), rate=self.rate)
+        if self.writer is not None:
+            from pymavlink.dialects.v20 import ardupilotmega as mav
+
+            gcs = mav.MAVLink(None, srcSystem=self.mission.flight.gcs_system_id, srcComponent=190)
+            msg = mav.MAVLink_statustext_message(6, b"gcs-ptpf: mission start")
+            self.writer.write(bytes(msg.pack(gcs)))
+
+    def shutdown(self, land: bool) -> None:
+        """Every vehicle to its stop mode (and LAND if asked), with ACKs; never raises."""
+        now = time.monotonic()
+        for s, hl in zip(self.sessions, self.health, strict=True):
+            if not s.stopping or hl.active:
+                s.begin_stop(now, land)
+        deadline = now + self.opt.stop_timeout
+        while time.monotonic() < deadline:
+            self.pump(0.02)
+            now = time.monotonic()
+            for s in self.sessions:
+                s.advance(now, 0.0)
+            if all(s.phase in ("stopped", "failed") for s in self.sessions):
+                break
+        for s in self.sessions:
+            hb = s.link.heartbeat
+            self.event("stopped" if s.phase == "stopped" else "stop_failed", s.link.index + 1,
+                       mode=hb.mode if hb else "?", error=s.error)
+
+    # --- the whole run -------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        """connect -> localise -> check -> handshake -> fly -> stop; the stop always runs."""
+        old = {}
+        if self.opt.install_signal_handlers and threading.current_thread() is threading.main_thread():
+            def handler(signum: int, _frame: Any) -> None:
+                self.request_stop(f"signal {signal.Signals(signum).name}")
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old[sig] = signal.signal(sig, handler)
+        started = False
+        try:
+            self.connect()
+            self.localise()
+            self.check_initial()
+            self.warm_up()
+            started = True
+            self.handshake()
+            acc, acc_t, rec, rec_t, ticks, missed = self.fly()
+        except BaseException:
+            if started:
+                self.shutdown(land=False)
+            raise
+        finally:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+        land = self.opt.land if self.opt.land is not None else self.mission.flight.end_action == "land"
+        self.shutdown(land)
+        if missed:
+            self.event("missed_ticks", count=missed)
+        return self._result(acc, acc_t, rec, rec_t, ticks, missed)
+
+    def _result(self, acc: MetricsAccumulator, acc_t: MetricsAccumulator | None,
+                rec: TrajectoryRecorder, rec_t: TrajectoryRecorder | None, ticks: int,
+                missed: int) -> RunResult:
+        law = self.mission.law
+        numbers = [s.number for s in self.mission.vehicles.specs]
+        args = (law.delta, self.mission.obstacles.radius,
+                law.avoidance.dis_saf if law.avoidance else 0.0, law.position_envelope.settling_time,
+                numbers)
+        metrics = acc.result()
+        extra = {
+            "mission": self.mission.name, "rate": self.rate, "ticks": ticks, "missed_ticks": missed,
+            "stop_reason": self.stop_reason,
+            "vehicles_out": [{"vehicle": i + 1, "reason": h.reason, "t": h.lost_at}
+                             for i, h in enumerate(self.health) if not h.active],
+            "links": [link.counters.as_dict() for link in self.links],
+            "tick_ms": _percentiles(self.tick_times), "core_ms": _percentiles(self.core_times),
+            "latency_ms": _percentiles(self.latencies),
+        }
+        metrics.update(extra, judged_from="telemetry")
+        mt = None
+        if acc_t is not None:
+            mt = acc_t.result()
+            mt.update(extra, judged_from="ground truth")
+        return RunResult(metrics, mt, rec.finish(*args), rec_t.finish(*args) if rec_t else None,
+                         self.events, ticks, missed, self.opt.tlog_path,
+                         {"tick": extra["tick_ms"], "core": extra["core_ms"], "latency": extra["latency_ms"]})
+
+    def sidecar(self) -> dict[str, Any]:
+        """What a replay needs beyond the .tlog to reproduce every setpoint."""
+        assert self.frames is not None
+        pe = self.mission.law.position_envelope
+        return {
+            "format": "gcs-ptpf run 1",
+            "mission": self.mission.name,
+            "mission_source": self.mission.source,
+            "rate": self.rate,
+            "gcs_system_id": self.mission.flight.gcs_system_id,
+            "sysids": [link.sysid for link in self.links],
+            "frames": {"rotations": self.frames.rotations.tolist(), "offsets": self.frames.offsets.tolist()},
+            "position_rho0": pe.rho0.tolist(),
+            "events": self.events,
+        }
+
+
+def _percentiles(samples: list[float]) -> dict[str, float | int]:
+    if not samples:
+        return {"count": 0}
+    a = np.asarray(samples) * 1e3
+    return {"count": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+def write_sidecar(runner: LiveRunner, path: Path) -> None:
+    path.write_text(json.dumps(runner.sidecar(), indent=1, default=str) + "\n", encoding="utf-8")

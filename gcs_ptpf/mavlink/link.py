@@ -1,0 +1,270 @@
+"""One vehicle's MAVLink link: connection, parsing, latest state, counters, commands.
+
+A :class:`VehicleLink` owns a pymavlink connection (any pymavlink connection string: ``udpin:``,
+``udpout:``, ``tcp:``, a serial device ``/dev/ttyUSB0,57600``) for exactly one vehicle. It reads
+without blocking, keeps the latest state the control loop needs (heartbeat, LOCAL_POSITION_NED
+with the vehicle's time_boot_ms, GPS_GLOBAL_ORIGIN, command ACKs), counts what it drops
+(packets from other systems, corrupt packets, sequence gaps), and hands every raw packet it
+receives or sends to a recorder (the two-way .tlog). Nothing here knows about the control law.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink import mavutil
+
+import gcs_ptpf.mavlink  # noqa: F401  (selects MAVLink 2 before mavutil loads)
+from gcs_ptpf.frames import Geodetic
+from gcs_ptpf.mavlink.modes import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, is_armed, mode_name
+
+Recorder = Callable[[bytes], None]
+
+#: our component id: MAV_COMP_ID_MISSIONPLANNER, what ground stations use
+GCS_COMPONENT = 190
+#: acceleration only; the autopilot keeps its heading (what MAVSDK's set_acceleration_ned sends)
+MASK_ACCEL_ONLY = 0x0C3F  # 3135
+MAV_FRAME_LOCAL_NED = 1
+
+
+@dataclass
+class Heartbeat:
+    time: float  # local monotonic receive time
+    autopilot: int
+    mav_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return is_armed(self.base_mode)
+
+    @property
+    def mode(self) -> str:
+        return mode_name(self.autopilot, self.mav_type, self.base_mode, self.custom_mode)
+
+
+@dataclass
+class LocalState:
+    """The latest LOCAL_POSITION_NED: vehicle-local NED position/velocity and its stamps."""
+
+    time_boot_ms: int
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    received: float  # local monotonic receive time
+    seq: int  # count of these messages received
+
+
+@dataclass
+class Ack:
+    command: int
+    result: int
+    time: float
+
+
+@dataclass
+class LinkCounters:
+    received: int = 0
+    sent: int = 0
+    bad: int = 0
+    foreign: int = 0
+    seq_gaps: int = 0
+    local_positions: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class VehicleLink:
+    """A MAVLink link to one vehicle (see module doc)."""
+
+    index: int
+    endpoint: str
+    sysid: int
+    gcs_sysid: int = 255
+    autopilot_override: str | None = None  # "px4" / "ardupilot" / None (detect)
+    recorder: Recorder | None = None
+    clock: Callable[[], float] = time.monotonic
+    conn: Any = field(init=False, repr=False)
+    heartbeat: Heartbeat | None = field(init=False, default=None)
+    local: LocalState | None = field(init=False, default=None)
+    origin: Geodetic | None = field(init=False, default=None)
+    home: Geodetic | None = field(init=False, default=None)
+    acks: dict[int, Ack] = field(init=False, default_factory=dict)
+    counters: LinkCounters = field(init=False, default_factory=LinkCounters)
+    statustext: list[str] = field(init=False, default_factory=list)
+    _last_seq: int | None = field(init=False, default=None)
+    _rate_t0: float = field(init=False, default=0.0)
+    _rate_n0: int = field(init=False, default=0)
+    rate_hz: float = field(init=False, default=0.0)
+    adsb: dict[int, Any] = field(init=False, default_factory=dict)
+    on_local: Callable[[VehicleLink, LocalState], None] | None = field(init=False, default=None)
+
+    def __post_init__(self) -> None:
+        try:
+            self.conn = mavutil.mavlink_connection(
+                self.endpoint, source_system=self.gcs_sysid, source_component=GCS_COMPONENT,
+                dialect="ardupilotmega", autoreconnect=True,
+            )
+        except Exception as exc:  # pymavlink raises bare socket/serial errors
+            raise ConnectionError(f"vehicle {self.index + 1}: cannot open {self.endpoint!r}: {exc}") from exc
+        self.conn.mav.robust_parsing = True
+        self._rate_t0 = self.clock()
+
+    # --- I/O -----------------------------------------------------------------------------
+
+    def fileno(self) -> int:
+        """The descriptor to wait on (select/poll)."""
+        fd = getattr(self.conn, "fd", None)
+        if fd is None:
+            port = getattr(self.conn, "port", None)
+            fd = port.fileno() if port is not None else -1
+        return int(fd)
+
+    def poll(self, max_packets: int = 256) -> int:
+        """Read and handle everything available now, without blocking; returns messages handled."""
+        handled = 0
+        for _ in range(max_packets):
+            try:
+                data = self.conn.recv(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break  # e.g. ICMP port unreachable on a udpout link: nothing to read
+            if not data:
+                break
+            try:
+                msgs = self.conn.mav.parse_buffer(data)
+            except Exception:  # a parser error must never stop the loop
+                self.counters.bad += 1
+                continue
+            for msg in msgs or ():
+                handled += 1
+                self._handle(msg)
+        return handled
+
+    def _handle(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self.counters.bad += 1
+            return
+        if self.recorder is not None:
+            self.recorder(bytes(msg.get_msgbuf()))
+        src = msg.get_srcSystem()
+        if src != self.sysid:
+            self.counters.foreign += 1
+            return
+        self.counters.received += 1
+        seq = msg.get_seq()
+        if self._last_seq is not None and msg.get_srcComponent() == 1:
+            gap = (seq - self._last_seq - 1) % 256
+            if 0 < gap < 128:
+                self.counters.seq_gaps += gap
+        if msg.get_srcComponent() == 1:
+            self._last_seq = seq
+        now = self.clock()
+        if mtype == "LOCAL_POSITION_NED":
+            vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+            if not all(math.isfinite(v) for v in vals):
+                self.counters.bad += 1
+                return
+            self.counters.local_positions += 1
+            self.local = LocalState(int(msg.time_boot_ms), (msg.x, msg.y, msg.z),
+                                    (msg.vx, msg.vy, msg.vz), now, self.counters.local_positions)
+            if now - self._rate_t0 >= 1.0:
+                self.rate_hz = (self.counters.local_positions - self._rate_n0) / (now - self._rate_t0)
+                self._rate_t0, self._rate_n0 = now, self.counters.local_positions
+            if self.on_local is not None:
+                self.on_local(self, self.local)
+        elif mtype == "HEARTBEAT":
+            if msg.get_srcComponent() != 1 and self.heartbeat is not None:
+                return  # a camera, gimbal or companion: not the autopilot
+            if msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: another GCS or a companion computer
+                return
+            self.heartbeat = Heartbeat(now, msg.autopilot, msg.type, msg.base_mode, msg.custom_mode,
+                                       msg.system_status)
+        elif mtype == "COMMAND_ACK":
+            if getattr(msg, "target_system", 0) in (0, self.gcs_sysid):
+                self.acks[msg.command] = Ack(msg.command, msg.result, now)
+        elif mtype == "GPS_GLOBAL_ORIGIN":
+            try:
+                self.origin = Geodetic.from_mavlink(msg.latitude, msg.longitude, msg.altitude)
+            except ValueError:
+                self.counters.bad += 1
+        elif mtype == "HOME_POSITION":
+            try:
+                self.home = Geodetic.from_mavlink(msg.latitude, msg.longitude, msg.altitude)
+            except ValueError:
+                self.counters.bad += 1
+        elif mtype == "STATUSTEXT":
+            self.statustext.append(str(msg.text))
+            del self.statustext[:-20]
+        elif mtype == "ADSB_VEHICLE":
+            self.adsb[msg.ICAO_address] = (now, msg)
+
+    def _send(self, msg: Any) -> None:
+        self.conn.mav.send(msg)
+        self.counters.sent += 1
+        if self.recorder is not None:
+            self.recorder(bytes(msg.get_msgbuf()))
+
+    # --- identity --------------------------------------------------------------------------
+
+    @property
+    def autopilot(self) -> str | None:
+        """'px4' or 'ardupilot': the override, else what the heartbeat says (None until one)."""
+        if self.autopilot_override:
+            return self.autopilot_override
+        if self.heartbeat is None:
+            return None
+        if self.heartbeat.autopilot == MAV_AUTOPILOT_PX4:
+            return "px4"
+        if self.heartbeat.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return "ardupilot"
+        return f"autopilot {self.heartbeat.autopilot}"
+
+    def heartbeat_age(self) -> float:
+        return math.inf if self.heartbeat is None else self.clock() - self.heartbeat.time
+
+    # --- sending ---------------------------------------------------------------------------
+
+    def send_heartbeat(self) -> None:
+        """A GCS heartbeat (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID): PX4 and ArduPilot want one."""
+        self._send(self.conn.mav.heartbeat_encode(6, 8, 0, 0, 4))
+
+    def send_accel_setpoint(self, time_boot_ms: int, accel_ned: tuple[float, float, float]) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, acceleration only, in the vehicle's LOCAL_NED frame."""
+        ax, ay, az = accel_ned
+        self._send(self.conn.mav.set_position_target_local_ned_encode(
+            time_boot_ms & 0xFFFFFFFF, self.sysid, 1, MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az, 0.0, 0.0))
+
+    def send_command(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
+        """COMMAND_LONG to the autopilot; the ACK lands in :attr:`acks`."""
+        p = (list(params) + [0.0] * 7)[:7]
+        self.acks.pop(command, None)
+        self._send(self.conn.mav.command_long_encode(self.sysid, 1, command, confirmation, *p))
+
+    def send_set_mode(self, custom_mode: int) -> None:
+        """SET_MODE (id 11), which ArduPilot also accepts; PX4 prefers MAV_CMD_DO_SET_MODE."""
+        self._send(self.conn.mav.set_mode_encode(self.sysid, 1, custom_mode))
+
+    def request_interval(self, message_id: int, rate_hz: float) -> None:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (511): ``message_id`` at ``rate_hz``."""
+        self.send_command(511, (float(message_id), 1e6 / rate_hz if rate_hz > 0 else -1.0))
+
+    def request_message(self, message_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE (512): send ``message_id`` once."""
+        self.send_command(512, (float(message_id),))
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:  # closing twice or a dead serial port: nothing left to do
+            pass
