@@ -1,0 +1,350 @@
+"""``sitl-mock``: run a swarm of MAVLink mock vehicles from the command line.
+
+Examples::
+
+    sitl-mock --count 6                       # PX4 SITL ports: vehicle i on 14580+i -> 14540+i
+    sitl-mock --count 100 --speedup 10        # simulated time 10x faster than the wall clock
+    sitl-mock --mission mission_configs/paper.toml --disturbance paper
+    sitl-mock --count 3 --autopilot 2:ardupilot --transport both   # vehicle 2 is ArduCopter
+    sitl-mock --count 4 --loss 0.1 --latency-ms 2:80 --jitter-ms 2:20
+
+Per-vehicle options take ``VALUE`` (all vehicles) or ``I:VALUE`` (vehicle I, 0-based) and may
+be repeated. While running: ``kill -USR1 <pid>`` prints a status line per vehicle; commands on
+stdin (``--stdin``) or as UDP text datagrams to ``--control-port``: ``status``, ``kill I``,
+``silence I``, ``resume I``, ``loss I P``, ``latency I MS``, ``quit`` (``I`` may be ``all``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import socket
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from gcs_ptpf.frames import Geodetic
+from gcs_ptpf.plant import PlantParams
+from sitl_mock import telemetry as tm
+from sitl_mock.swarm import (
+    ARDUPILOT_TCP_BASE,
+    ARDUPILOT_TCP_STEP,
+    PX4_LISTEN_BASE,
+    PX4_SEND_BASE,
+    PX4_SITL_ORIGIN,
+    MockSwarm,
+)
+
+STREAM_NAMES = {
+    "HEARTBEAT": tm.HEARTBEAT, "SYS_STATUS": tm.SYS_STATUS, "GPS_RAW_INT": tm.GPS_RAW_INT,
+    "ATTITUDE": tm.ATTITUDE, "LOCAL_POSITION_NED": tm.LOCAL_POSITION_NED,
+    "GLOBAL_POSITION_INT": tm.GLOBAL_POSITION_INT, "GPS_GLOBAL_ORIGIN": tm.GPS_GLOBAL_ORIGIN,
+    "POSITION_TARGET_LOCAL_NED": tm.POSITION_TARGET_LOCAL_NED,
+    "HOME_POSITION": tm.HOME_POSITION, "EXTENDED_SYS_STATE": tm.EXTENDED_SYS_STATE,
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sitl-mock", description=(__doc__ or "").splitlines()[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="\n".join((__doc__ or "").splitlines()[2:]),
+    )
+    g = p.add_argument_group("vehicles")
+    g.add_argument("--count", type=int, help="number of vehicles (default 1, or the mission's)")
+    g.add_argument("--mission", help="mission TOML: vehicle count, spawn points, origin, plant, "
+                   "disturbance and system ids")
+    g.add_argument("--autopilot", action="append", default=[], metavar="[I:]px4|ardupilot",
+                   help="dialect, for all vehicles or vehicle I (repeatable)")
+    g.add_argument("--spacing", type=float, default=3.0,
+                   help="default spawn spacing along east, m (without --mission)")
+    g.add_argument("--origin", metavar="LAT,LON,ALT",
+                   help=f"geodetic origin of the mission frame (default PX4 SITL's "
+                        f"{PX4_SITL_ORIGIN.lat},{PX4_SITL_ORIGIN.lon},{PX4_SITL_ORIGIN.alt})")
+    g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a vehicle parameter on every vehicle that has it (repeatable)")
+    g = p.add_argument_group("network")
+    g.add_argument("--transport", choices=("udp", "tcp", "both"), default="udp")
+    g.add_argument("--base-listen-port", type=int, default=PX4_LISTEN_BASE,
+                   help="vehicle i listens on this + i (UDP, default %(default)s)")
+    g.add_argument("--base-send-port", type=int, default=PX4_SEND_BASE,
+                   help="vehicle i sends to this + i (UDP, default %(default)s)")
+    g.add_argument("--bind", default="127.0.0.1", help="address the vehicles bind")
+    g.add_argument("--target", default="127.0.0.1", help="host the vehicles send to")
+    g.add_argument("--tcp-base-port", type=int, default=ARDUPILOT_TCP_BASE,
+                   help="TCP server of vehicle i on this + step i (default %(default)s)")
+    g.add_argument("--tcp-step", type=int, default=ARDUPILOT_TCP_STEP)
+    g = p.add_argument_group("simulation")
+    g.add_argument("--speedup", type=float, default=1.0,
+                   help="simulated seconds per wall second (time_boot_ms is simulated)")
+    g.add_argument("--physics-rate", type=float, default=1000.0, help="Hz")
+    g.add_argument("--telemetry-rate", type=float, default=50.0,
+                   help="LOCAL_POSITION_NED rate, Hz")
+    g.add_argument("--rate", action="append", default=[], metavar="MESSAGE=HZ",
+                   help="default rate of another stream, e.g. ATTITUDE=50 (0 = off)")
+    g.add_argument("--a-max", type=float, help="acceleration limit, m/s^2 (default 10)")
+    g.add_argument("--lag", type=float, help="first-order acceleration lag, s (default 0)")
+    g.add_argument("--disturbance", choices=("none", "paper", "gusts"),
+                   help="d_i(t) (default none, or the mission's)")
+    g.add_argument("--gust-amplitude", type=float, default=1.0, help="m/s^2 per axis")
+    g.add_argument("--seed", type=int, default=0, help="seed for gusts and packet loss")
+    g.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+    g = p.add_argument_group("faults (per vehicle: VALUE or I:VALUE)")
+    g.add_argument("--loss", action="append", default=[], metavar="[I:]P",
+                   help="drop this fraction of packets, each way")
+    g.add_argument("--latency-ms", action="append", default=[], metavar="[I:]MS")
+    g.add_argument("--jitter-ms", action="append", default=[], metavar="[I:]MS")
+    g = p.add_argument_group("control")
+    g.add_argument("--status-interval", type=float, default=0.0,
+                   help="print status lines every this many wall seconds (0 = only on SIGUSR1)")
+    g.add_argument("--control-port", type=int, help="UDP port for text control commands")
+    g.add_argument("--stdin", action="store_true", help="read control commands from stdin")
+    return p
+
+
+def per_vehicle(specs: list[str], count: int, default: Any, convert: Callable[[str], Any],
+                name: str) -> list[Any]:
+    """Expand ``VALUE`` / ``I:VALUE`` specs (comma lists allowed) into one value per vehicle."""
+    values = [default] * count
+    for spec in specs:
+        for part in spec.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            if ":" in part:
+                idx, val = part.split(":", 1)
+                i = int(idx)
+                if not 0 <= i < count:
+                    raise SystemExit(f"sitl-mock: {name}: vehicle {i} out of range 0..{count - 1}")
+                values[i] = convert(val)
+            else:
+                values = [convert(part)] * count
+    return values
+
+
+def _key_value(specs: list[str], name: str) -> dict[str, float]:
+    out = {}
+    for s in specs:
+        if "=" not in s:
+            raise SystemExit(f"sitl-mock: {name} expects NAME=VALUE, got {s!r}")
+        k, v = s.split("=", 1)
+        out[k.strip()] = float(v)
+    return out
+
+
+def swarm_from_args(args: argparse.Namespace) -> MockSwarm:
+    """Build the swarm the command line describes."""
+    kwargs: dict[str, Any] = {}
+    count = args.count
+    plant = None
+    disturbance: Any = args.disturbance
+    if args.mission:
+        from gcs_ptpf.mission import load_mission
+
+        m = load_mission(args.mission)
+        if count is not None and count != m.vehicles.count:
+            raise SystemExit(f"sitl-mock: --count {count} but the mission has "
+                             f"{m.vehicles.count} vehicles")
+        count = m.vehicles.count
+        kwargs["spawn"] = m.vehicles.spawn
+        kwargs["origin"] = m.origin
+        kwargs["sysids"] = list(m.vehicles.sysids)
+        plant = m.vehicles.plant
+        if disturbance is None:
+            disturbance = m.make_disturbance()
+        if not args.autopilot:
+            args.autopilot = [",".join(
+                f"{i}:{s.autopilot}" for i, s in enumerate(getattr(m.vehicles, "specs", ()))
+                if s.autopilot in ("px4", "ardupilot"))]
+    count = 1 if count is None else count
+    if "spawn" not in kwargs:
+        import numpy as np
+
+        spawn = np.zeros((count, 3))
+        spawn[:, 0] = args.spacing * np.arange(count)
+        kwargs["spawn"] = spawn
+    if args.origin:
+        lat, lon, alt = (float(x) for x in args.origin.split(","))
+        kwargs["origin"] = Geodetic(lat, lon, alt)
+    if args.a_max is not None or args.lag is not None or plant is None:
+        base = plant or PlantParams(a_max=10.0, lag=0.0, ground=True)
+        plant = PlantParams(
+            a_max=base.a_max if args.a_max is None else args.a_max,
+            lag=base.lag if args.lag is None else args.lag, ground=True,
+        )
+    rates = {}
+    for k, v in _key_value(args.rate, "--rate").items():
+        if k.upper() not in STREAM_NAMES:
+            raise SystemExit(f"sitl-mock: --rate: unknown stream {k!r}; "
+                             f"choose from {', '.join(STREAM_NAMES)}")
+        rates[STREAM_NAMES[k.upper()]] = v
+    dparams = {"amplitude": args.gust_amplitude} if disturbance == "gusts" else None
+    transport = args.transport
+    return MockSwarm(
+        count,
+        autopilot=per_vehicle(args.autopilot, count, "px4", str, "--autopilot"),
+        transport=transport,
+        bind=args.bind,
+        target_host=args.target,
+        base_listen_port=args.base_listen_port,
+        base_send_port=args.base_send_port,
+        base_tcp_port=args.tcp_base_port,
+        tcp_step=args.tcp_step,
+        speedup=args.speedup,
+        physics_rate=args.physics_rate,
+        telemetry_rate=args.telemetry_rate,
+        stream_rates=rates,
+        plant=plant,
+        disturbance=disturbance,
+        disturbance_params=dparams,
+        loss=per_vehicle(args.loss, count, 0.0, float, "--loss"),
+        latency_ms=per_vehicle(args.latency_ms, count, 0.0, float, "--latency-ms"),
+        jitter_ms=per_vehicle(args.jitter_ms, count, 0.0, float, "--jitter-ms"),
+        seed=args.seed,
+        params=_key_value(args.param, "--param"),
+        **kwargs,
+    )
+
+
+def control(swarm: MockSwarm, line: str) -> str:
+    """Execute one text control command; returns the reply (``quit`` returns ``"quit"``)."""
+    words = line.split()
+    if not words:
+        return ""
+    cmd, rest = words[0].lower(), words[1:]
+    try:
+        if cmd == "status":
+            return "\n".join(swarm.status_lines())
+        if cmd == "quit":
+            return "quit"
+        if cmd in ("kill", "silence", "resume") and rest:
+            i = None if rest[0] == "all" else int(rest[0])
+            getattr(swarm, cmd)(i)
+            return f"ok {cmd} {rest[0]}"
+        if cmd in ("loss", "latency", "jitter") and len(rest) == 2:
+            i = None if rest[0] == "all" else int(rest[0])
+            key = {"loss": "loss", "latency": "latency_ms", "jitter": "jitter_ms"}[cmd]
+            swarm.set_faults(i, **{key: float(rest[1])})
+            return f"ok {cmd} {rest[0]} {rest[1]}"
+    except (ValueError, IndexError, KeyError) as e:
+        return f"error: {e}"
+    return f"error: unknown command {line.strip()!r}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        swarm = swarm_from_args(args)
+    except OSError as e:
+        print(f"sitl-mock: cannot open the vehicles' ports: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"sitl-mock: {e}", file=sys.stderr)
+        return 2
+    n = swarm.count
+    for i in range(min(n, 3)):
+        where = []
+        if swarm.transport in ("udp", "both"):
+            where.append(f"udp listen {args.bind}:{swarm.listen_port(i)} -> "
+                         f"{args.target}:{swarm.send_port(i)}")
+        if swarm.transport in ("tcp", "both"):
+            where.append(f"tcp {args.bind}:{swarm.tcp_port(i)}")
+        print(f"vehicle {i}: sysid {swarm.sysids[i]} {swarm.dialects[i]} {'; '.join(where)}")
+    if n > 3:
+        print(f"... {n} vehicles (ports continue by +1; TCP by +{args.tcp_step})")
+    sys.stdout.flush()
+
+    quit_flag = threading.Event()
+    status_flag = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        if signum == getattr(signal, "SIGUSR1", None):
+            status_flag.set()
+        else:
+            quit_flag.set()
+
+    with contextlib.suppress(ValueError):  # not the main thread (tests calling main())
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+        if hasattr(signal, "SIGUSR1"):
+            signal.signal(signal.SIGUSR1, on_signal)
+
+    def serve(lines: Callable[[], tuple[str, Callable[[str], None]] | None]) -> None:
+        while not quit_flag.is_set():
+            item = lines()
+            if item is None:
+                return
+            line, reply = item
+            out = control(swarm, line)
+            if out == "quit":
+                quit_flag.set()
+                reply("ok quit")
+                return
+            if out:
+                reply(out)
+
+    threads = []
+    if args.stdin:
+        def stdin_lines() -> tuple[str, Callable[[str], None]] | None:
+            line = sys.stdin.readline()
+            if not line:
+                return None
+            return line, lambda s: print(s, flush=True)
+        threads.append(threading.Thread(target=serve, args=(stdin_lines,), daemon=True))
+    ctl_sock = None
+    if args.control_port is not None:
+        ctl_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        ctl_sock.bind((args.bind, args.control_port))
+        ctl_sock.settimeout(0.2)
+        sock = ctl_sock
+
+        def udp_lines() -> tuple[str, Callable[[str], None]] | None:
+            while not quit_flag.is_set():
+                try:
+                    data, addr = sock.recvfrom(4096)
+                except TimeoutError:
+                    continue
+                except OSError:
+                    return None
+                return data.decode("utf-8", "replace"), (
+                    lambda s, a=addr: sock.sendto(s.encode()[:65000], a))
+            return None
+        threads.append(threading.Thread(target=serve, args=(udp_lines,), daemon=True))
+    for th in threads:
+        th.start()
+
+    next_status = time.monotonic() + args.status_interval if args.status_interval > 0 else None
+
+    def until() -> bool:
+        nonlocal next_status
+        if status_flag.is_set() or (next_status is not None and time.monotonic() >= next_status):
+            status_flag.clear()
+            if next_status is not None:
+                next_status = time.monotonic() + args.status_interval
+            print("\n".join(swarm.status_lines()), flush=True)
+        if args.duration is not None and swarm.sim_time >= args.duration:
+            return True
+        return quit_flag.is_set()
+
+    def behind(lag: float) -> None:
+        print(f"sitl-mock: warning: {lag * 1e3:.0f} ms behind real time x {args.speedup:g}",
+              file=sys.stderr, flush=True)
+
+    swarm.on_behind = behind
+    try:
+        swarm.run_forever(until, freeze_gc=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        quit_flag.set()
+        swarm.close()
+        if ctl_sock is not None:
+            ctl_sock.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
