@@ -24,12 +24,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.core.controller import row_norms
-from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.jit import choose, kernel
 
 AXES = ("x", "y", "z")
 
 
-@jit
+@kernel
 def metrics_kernel(
     t: float, P: NDArray, Q: NDArray, q1: NDArray, v: NDArray, rho1: NDArray, rho2: NDArray,
     P_d: NDArray, u: NDArray, delta: NDArray, gamma: NDArray, settling_time: NDArray,
@@ -90,6 +90,7 @@ class MetricsAccumulator:
         self.min_distance = np.full((n, m), np.inf)
         self.collisions = np.zeros((n, m), dtype=np.int64)
         self.peak_accel = np.zeros(n)
+        self.raw_peak = np.zeros(n)  # |u| before saturation
         self.saturated = np.zeros(n, dtype=np.int64)
         self.nonfinite = np.zeros(n, dtype=np.int64)
         self._active = np.zeros((n, m), dtype=bool)
@@ -118,6 +119,7 @@ class MetricsAccumulator:
         avoid_active: NDArray[np.bool_] | None = None,
         saturated: NDArray[np.bool_] | None = None,
         nonfinite: NDArray[np.bool_] | None = None,
+        raw_norm: NDArray[np.float64] | None = None,
     ) -> None:
         """Fold one sample in. States are (N, 3) in the mission frame."""
         if self.samples == 0:
@@ -125,11 +127,13 @@ class MetricsAccumulator:
         self.t_last = t
         self.samples += 1
         obs = self._no_obstacles if obstacle_positions is None else obstacle_positions
-        metrics_kernel(
+        choose(metrics_kernel, P.shape[0])(
             t, P, Q, q1, v, rho1, rho2, P_d, u, self.delta, self.gamma, self.settling_time, obs,
             self.radii, self.max_xi1, self.max_xi2, self.violations1, self.violations2,
             self.final_error, self.min_distance, self.collisions, self.peak_accel,
         )
+        if raw_norm is not None:
+            np.maximum(self.raw_peak, raw_norm, out=self.raw_peak)
         if saturated is not None and saturated.size:
             self.saturated += saturated
         if nonfinite is not None and nonfinite.size:
@@ -182,6 +186,7 @@ class MetricsAccumulator:
                 "final_error": _axes(final[i]),
                 "rho_inf": _axes(self.rho_inf),
                 "peak_accel": _num(self.peak_accel[i]),
+                "raw_peak_accel": _num(self.raw_peak[i]),
                 "violations": int(self.violations1[i].sum() + self.violations2[i].sum()),
                 "saturated_samples": int(self.saturated[i]),
                 "nonfinite_commands": int(self.nonfinite[i]),
@@ -210,6 +215,7 @@ class MetricsAccumulator:
             "max_xi1": _num(self.max_xi1.max()) if n else None,
             "max_xi2": _num(self.max_xi2.max()) if n else None,
             "peak_accel": _num(peak),
+            "raw_peak_accel": _num(float(self.raw_peak.max()) if n else 0.0),
             "verdict": {
                 "envelopes_held": violations == 0,
                 "settled_within_rho_inf": final_ok,

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_ptpf.core.controller import saturate_kernel
-from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.jit import choose, kernel
 from gcs_ptpf.disturbance import Disturbance
 
 
@@ -45,10 +45,11 @@ def saturate_norm(u: NDArray[np.float64], limit: float) -> NDArray[np.float64]:
 
     Non-finite entries become zero: a saturation stage must never pass NaN or inf onward.
     """
-    return saturate_kernel(np.ascontiguousarray(u, dtype=float), float(limit))[0]
+    uu = np.ascontiguousarray(u, dtype=float)
+    return choose(saturate_kernel, uu.shape[0])(uu, float(limit))[0]
 
 
-@jit
+@kernel
 def hold_kernel(
     P: NDArray, Q: NDArray, A: NDArray, u: NDArray, T: float, tau: float,
     dP: NDArray, dQ: NDArray,
@@ -70,25 +71,30 @@ def hold_kernel(
         A[:] = u
 
 
-@jit
+@kernel
 def step_kernel(
     P: NDArray, Q: NDArray, A: NDArray, u: NDArray, d: NDArray, dt: float, tau: float,
     ground: bool,
 ) -> None:
     """One physics step of ``dt`` with command ``u`` and disturbance ``d`` held, in place, with
     ground contact: no motion below z = 0; resting (net vertical push <= 0) stops all motion."""
+    x0 = P[:, 0].copy()
+    y0 = P[:, 1].copy()
     hold_kernel(P, Q, A, u, dt, tau, d * (0.5 * dt * dt), d * dt)
     if ground:
         below = P[:, 2] <= 0.0
         if below.any():
             P[:, 2] = np.where(below, 0.0, P[:, 2])
             resting = below & (A[:, 2] + d[:, 2] <= 0.0)
+            # Resting: friction holds it where it was (no creep under a horizontal push).
+            P[:, 0] = np.where(resting, x0, P[:, 0])
+            P[:, 1] = np.where(resting, y0, P[:, 1])
             for k in range(3):
                 Q[:, k] = np.where(resting, 0.0, Q[:, k])
             Q[:, 2] = np.where(below, np.maximum(Q[:, 2], 0.0), Q[:, 2])
 
 
-@jit
+@kernel
 def near_ground(P: NDArray, Q: NDArray, A: NDArray, u: NDArray, T: float) -> bool:
     """Could any vehicle reach z <= 0 within T? (|vz| T + (|u_z| + |a_z| + g) T^2 bounds the fall.)"""
     reach = np.abs(Q[:, 2]) * T + (np.abs(u[:, 2]) + np.abs(A[:, 2]) + 9.81) * T * T
@@ -129,7 +135,7 @@ class Plant:
 
     def step(self, u: ArrayLike, t: float, dt: float) -> None:
         """Advance ``dt`` seconds with command ``u`` (N, 3) and disturbance d(t) held."""
-        step_kernel(self.P, self.Q, self.A, self._command(u),
+        choose(step_kernel, self.count)(self.P, self.Q, self.A, self._command(u),
                     np.ascontiguousarray(self._d(t)), dt, self.params.lag, self.params.ground)
 
     def hold(self, u: ArrayLike, t0: float, h: float, n: int,
@@ -143,13 +149,14 @@ class Plant:
         """
         uc = self._command(u)
         p = self.params
-        if p.ground and near_ground(self.P, self.Q, self.A, uc, n * h):
+        if p.ground and choose(near_ground, self.count)(self.P, self.Q, self.A, uc, n * h):
             ds = np.ascontiguousarray(self._d(t0 + h * np.arange(n)))
+            step = choose(step_kernel, self.count)
             for k in range(n):
-                step_kernel(self.P, self.Q, self.A, uc, ds[k], h, p.lag, True)
+                step(self.P, self.Q, self.A, uc, ds[k], h, p.lag, True)
             return
         dP, dQ = increments if increments is not None else self.disturbance_increments(t0, h, n)
-        hold_kernel(self.P, self.Q, self.A, uc, n * h, p.lag, dP, dQ)
+        choose(hold_kernel, self.count)(self.P, self.Q, self.A, uc, n * h, p.lag, dP, dQ)
 
     def disturbance_increments(self, t0: float, h: float, n: int) -> tuple[NDArray, NDArray]:
         """What the disturbance adds to P and Q over ``n`` held physics steps from ``t0``."""

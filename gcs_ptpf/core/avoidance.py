@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.jit import kernel
 
 
 @dataclass(frozen=True)
@@ -90,72 +90,97 @@ def avoidance_constants(params: AvoidanceParams) -> NDArray[np.float64]:
                      params.rel_speed_eps, params.sigma_epsilon])
 
 
-@jit
+@kernel
+def pair_prediction(
+    rel: NDArray, vrel: NDArray, radius: NDArray, c: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """(4)-(8) for K vehicle-obstacle pairs from their relative positions and velocities (K, 3)
+    and radii (K,): d, Q_ib, dt, dis_min, beta, dis_brake, clearance (K,) and n_ib (K, 3)."""
+    k = rel.shape[0]
+    d = np.sqrt((rel * rel).sum(axis=1))
+    unit = rel / np.maximum(d, 1e-12).reshape(k, 1)
+    closing = (vrel * unit).sum(axis=1)
+    v2 = (vrel * vrel).sum(axis=1)
+    moving = v2 > c[4]
+    dt = np.where(moving, -(rel * vrel).sum(axis=1) / np.where(moving, v2, 1.0), 0.0)
+    dt = np.minimum(np.maximum(dt, 0.0), c[1])
+    miss = rel + vrel * dt.reshape(k, 1)
+    dmin = np.sqrt((miss * miss).sum(axis=1))
+    threat = dmin <= radius + c[0]
+    approach = np.maximum(-closing, 0.0)
+    brake = approach * approach / (2.0 * c[2])
+    clearance = d - radius - brake
+    return d, closing, dt, dmin, threat, brake, clearance, unit
+
+
+@kernel
+def pair_gradients(
+    d: NDArray, closing: NDArray, unit: NDArray, vrel: NDArray, a_brake: float
+) -> tuple[NDArray, NDArray]:
+    """Gradients (K, 3) of the clearance ``x = d - R - max(0, -Q_ib)^2 / (2 a)`` w.r.t. P_i and
+    Q_i: (29) and (30) corrected, ``n + c Q_perp / d`` and ``c n`` with ``c = max(0, -Q_ib)/a``
+    and ``Q_perp = Q_i - Q_ob - Q_ib n`` the relative velocity across the line of sight."""
+    k = d.shape[0]
+    cc = (np.maximum(-closing, 0.0) / a_brake).reshape(k, 1)
+    q_perp = vrel - closing.reshape(k, 1) * unit
+    return unit + cc * q_perp / np.maximum(d, 1e-12).reshape(k, 1), cc * unit
+
+
+@kernel
 def prediction_kernel(
     P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, c: NDArray
 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray]:
-    """(4)-(8) for all N x M pairs at once. Returns d, Q_ib, dt, dis_min, beta, dis_brake,
-    clearance (N, M) and n_ib, Q_i - Q_ob (N, M, 3)."""
+    """(4)-(8) for all N x M pairs. Returns d, Q_ib, dt, dis_min, beta, dis_brake, clearance
+    (N, M) and n_ib, Q_i - Q_ob (N, M, 3)."""
     n, m = P.shape[0], P_ob.shape[0]
-    rel = P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)
-    vrel = Q.reshape(n, 1, 3) - Q_ob.reshape(1, m, 3)
-    d = np.sqrt((rel * rel).sum(axis=2))
-    unit = rel / np.maximum(d, 1e-12).reshape(n, m, 1)
-    closing = (vrel * unit).sum(axis=2)
-    v2 = (vrel * vrel).sum(axis=2)
-    moving = v2 > c[4]
-    dt = np.where(moving, -(rel * vrel).sum(axis=2) / np.where(moving, v2, 1.0), 0.0)
-    dt = np.minimum(np.maximum(dt, 0.0), c[1])
-    miss = rel + vrel * dt.reshape(n, m, 1)
-    dmin = np.sqrt((miss * miss).sum(axis=2))
-    threat = dmin <= radius.reshape(1, m) + c[0]
-    approach = np.maximum(-closing, 0.0)
-    brake = approach * approach / (2.0 * c[2])
-    clearance = d - radius.reshape(1, m) - brake
-    return d, closing, dt, dmin, threat, brake, clearance, unit, vrel
+    rel = (P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)).reshape(n * m, 3)
+    vrel = (Q.reshape(n, 1, 3) - Q_ob.reshape(1, m, 3)).reshape(n * m, 3)
+    rad = (np.zeros((n, 1)) + radius.reshape(1, m)).reshape(n * m)
+    d, closing, dt, dmin, threat, brake, clearance, unit = pair_prediction(rel, vrel, rad, c)
+    return (d.reshape(n, m), closing.reshape(n, m), dt.reshape(n, m), dmin.reshape(n, m),
+            threat.reshape(n, m), brake.reshape(n, m), clearance.reshape(n, m),
+            unit.reshape(n, m, 3), vrel.reshape(n, m, 3))
 
 
-@jit
-def far_from_all(P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray,
-                 c: NDArray) -> bool:
-    """True when no pair can be active: every clearance ``d - R`` exceeds ``dis_saf`` plus the
-    largest braking distance any pair could have, ``(max |Q_i| + max |Q_ob|)^2 / (2 a_brake)``.
-
-    A cheap, exact broad phase: a push needs ``d - R - dis_brake <= dis_saf``.
-    """
-    n, m = P.shape[0], P_ob.shape[0]
-    vmax = np.sqrt((Q * Q).sum(axis=1).max()) + np.sqrt((Q_ob * Q_ob).sum(axis=1).max())
-    reach = c[0] + vmax * vmax / (2.0 * c[2])
-    rel = P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)
-    gap = np.sqrt((rel * rel).sum(axis=2)) - radius.reshape(1, m)
-    return bool(gap.min() > reach)
-
-
-@jit
+@kernel
 def repulsion_kernel(
     P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, K3: NDArray,
     c: NDArray,
 ) -> tuple[NDArray, NDArray]:
-    """Bounded, velocity-aware repulsion (N, 3) and the (N, M) mask of active pairs."""
+    """Bounded, velocity-aware repulsion (N, 3) and the (N, M) mask of active pairs.
+
+    Broad phase on all N x M centre distances (a push needs ``d - R <= dis_saf + dis_brake``,
+    and ``dis_brake`` is bounded by the fastest closing speed), then (4)-(8) and the push for the
+    candidate pairs only: O(N M) array work plus O(candidates), no Python loop over pairs.
+    """
     n, m = P.shape[0], P_ob.shape[0]
-    if far_from_all(P, Q, P_ob, Q_ob, radius, c):
-        return np.zeros((n, 3)), np.zeros((n, m), dtype=np.bool_)
-    d, closing, _dt, _dmin, threat, _brake, clearance, unit, vrel = prediction_kernel(
-        P, Q, P_ob, Q_ob, radius, c)
-    active = threat & (clearance <= c[0])
+    active = np.zeros((n, m), dtype=np.bool_)
     u = np.zeros((n, 3))
-    if not active.any():
+    vmax = np.sqrt((Q * Q).sum(axis=1).max()) + np.sqrt((Q_ob * Q_ob).sum(axis=1).max())
+    reach = c[0] + vmax * vmax / (2.0 * c[2])
+    rel = P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)
+    gap = np.sqrt((rel * rel).sum(axis=2)) - radius.reshape(1, m)
+    ii, bb = np.nonzero(gap <= reach)
+    if ii.size == 0:
         return u, active
-    cc = np.maximum(-closing, 0.0) / c[2]
-    q_perp = vrel - closing.reshape(n, m, 1) * unit
-    grad = unit * (1.0 + cc).reshape(n, m, 1) + (cc / np.maximum(d, 1e-12)).reshape(n, m, 1) * q_perp
+    vrel = Q[ii] - Q_ob[bb]
+    d, closing, _dt, _dmin, threat, _brake, clearance, unit = pair_prediction(
+        P[ii] - P_ob[bb], vrel, radius[bb], c)
+    on = threat & (clearance <= c[0])
+    if not on.any():
+        return u, active
+    gP, gQ = pair_gradients(d, closing, unit, vrel, c[2])
     x = np.maximum(clearance, c[3])
-    mag = np.where(active, 1.0 / x - 1.0 / c[0], 0.0)
-    u = (mag.reshape(n, m, 1) * grad).sum(axis=1) * K3
+    mag = np.where(on, 1.0 / x - 1.0 / c[0], 0.0)
+    push = (gP + gQ) * mag.reshape(-1, 1) * K3
+    sel = np.nonzero(on)[0]
+    for j in sel:  # few active pairs; a vehicle may be pushed by several obstacles
+        u[ii[j]] += push[j]
+        active[ii[j], bb[j]] = True
     return u, active
 
 
-@jit
+@kernel
 def printed_avoidance_kernel(
     P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, K3: NDArray,
     c: NDArray, r2: NDArray, mu2: NDArray, a_max: float,
@@ -192,6 +217,24 @@ def predict_collisions(
     d, closing, dt, dmin, threat, brake, clearance, unit, vrel = prediction_kernel(
         *_f(P, Q, P_ob, Q_ob, radius), avoidance_constants(params))
     return Prediction(d, closing, dt, dmin, threat, brake, clearance), unit, vrel
+
+
+def clearance_and_gradients(
+    P: NDArray[np.float64],
+    Q: NDArray[np.float64],
+    P_ob: NDArray[np.float64],
+    Q_ob: NDArray[np.float64],
+    radius: NDArray[np.float64],
+    params: AvoidanceParams,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Clearance x (N, M) after braking (8) and its gradients w.r.t. P_i and Q_i (N, M, 3)."""
+    c = avoidance_constants(params)
+    d, closing, _dt, _dmin, _thr, _brake, clearance, unit, vrel = prediction_kernel(
+        *_f(P, Q, P_ob, Q_ob, radius), c)
+    n, m = clearance.shape
+    gP, gQ = pair_gradients(d.ravel(), closing.ravel(), unit.reshape(-1, 3), vrel.reshape(-1, 3),
+                            float(c[2]))
+    return clearance, gP.reshape(n, m, 3), gQ.reshape(n, m, 3)
 
 
 def repulsion(

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.core.envelope import XI_CLIP
-from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.jit import choose, kernel
 
 
 @dataclass(frozen=True)
@@ -87,19 +87,19 @@ class ControlTerms:
         return self.data[6]
 
 
-@jit
+@kernel
 def barrier_clipped(xi: NDArray) -> NDArray:
     """(17) with xi clipped to +-XI_CLIP: ``2 artanh(xi)``."""
     return 2.0 * np.arctanh(np.minimum(np.maximum(xi, -XI_CLIP), XI_CLIP))
 
 
-@jit
+@kernel
 def row_norms(u: NDArray) -> NDArray:
     """Euclidean norm of each row of an (N, 3) array."""
     return np.sqrt(u[:, 0] * u[:, 0] + u[:, 1] * u[:, 1] + u[:, 2] * u[:, 2])
 
 
-@jit
+@kernel
 def clamp_rows(u: NDArray, limit: float) -> NDArray:
     """Scale rows with norm > limit down to it (direction kept); ``limit = inf`` passes through."""
     if not np.isfinite(limit):
@@ -109,7 +109,7 @@ def clamp_rows(u: NDArray, limit: float) -> NDArray:
     return u * scale.reshape(-1, 1)
 
 
-@jit
+@kernel
 def control_kernel(
     P: NDArray, Q: NDArray, q1: NDArray, q2: NDArray, delta: NDArray, gamma: NDArray,
     rho1: NDArray, rho2: NDArray, K1: NDArray, K2: NDArray, v_max: float, feedforward: bool,
@@ -134,7 +134,7 @@ def control_kernel(
     out[6] = -K2 * r2
 
 
-@jit
+@kernel
 def saturate_kernel(u: NDArray, a_max: float) -> tuple[NDArray, NDArray, NDArray, NDArray]:
     """``|u| <= a_max`` per vehicle (norm, direction kept); NaN/inf entries become zero.
 
@@ -155,7 +155,7 @@ def formation_control(
 ) -> ControlTerms:
     """(15), (17), (18) and the tracking term of (19) for all vehicles (no avoidance)."""
     out = np.empty((7, P.shape[0], 3))
-    control_kernel(P, Q, q1, q2, delta, gamma, np.asarray(rho1, dtype=float),
+    choose(control_kernel, P.shape[0])(P, Q, q1, q2, delta, gamma, np.asarray(rho1, dtype=float),
                    np.asarray(rho2, dtype=float), params.K1, params.K2, float(params.v_max),
                    bool(params.feedforward), out)
     return ControlTerms(out)
@@ -163,4 +163,5 @@ def formation_control(
 
 def saturate_command(u: NDArray, a_max: float) -> NDArray:
     """|u| <= a_max per vehicle (norm, direction kept); non-finite entries become zero."""
-    return saturate_kernel(np.asarray(u, dtype=float), float(a_max))[0]
+    uu = np.ascontiguousarray(u, dtype=float)
+    return choose(saturate_kernel, uu.shape[0])(uu, float(a_max))[0]

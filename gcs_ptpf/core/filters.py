@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.core.reference import Reference
-from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.jit import choose, kernel
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ class FilterParams:
     switch: str = "tanh"  # "tanh" or "sign"
     width: float = 0.01  # tanh boundary layer [m/s-ish: s has units of c2 * m]
     estimator_gain: float = 1.0
-    max_substep: float = 0.005  # s; filter sub-step inside one control interval
+    max_substep: float = 0.005  # s; filter sub-step inside one control interval (accuracy)
 
     def __post_init__(self) -> None:
         if not self.c0 >= 1:
@@ -163,7 +163,7 @@ def reference_table(reference: Reference, t0: float, dt: float, n: int) -> NDArr
     return out
 
 
-@jit
+@kernel
 def neighbour_sums(F: NDArray, idx: NDArray, w: NDArray) -> NDArray:
     """``sum_j a_ij F[:, j]`` for every agent from the padded in-neighbour table: (4, N, 3)."""
     out = np.zeros_like(F)
@@ -175,7 +175,7 @@ def neighbour_sums(F: NDArray, idx: NDArray, w: NDArray) -> NDArray:
     return out
 
 
-@jit
+@kernel
 def filter_substeps(
     F: NDArray, nb: NDArray, D: NDArray, b: NDArray, ref: NDArray, Fb: NDArray,
     c: NDArray, h: float,
@@ -189,36 +189,38 @@ def filter_substeps(
     c0, c1, c2, inv_w, use_tanh, g = c[0], c[1], c[2], c[3], c[4], c[5]
     q1 = F[0].copy()
     q2 = F[1].copy()
-    F1 = F[2].copy()
-    F2 = F[3].copy()
-    n1, n2, nF1, nF2 = nb[0], nb[1], nb[2], nb[3]
+    n1, n2 = nb[0], nb[1]
+    # The bound estimates move slowly: held over the interval in the switch gain, and advanced
+    # exactly at the end (a linear relaxation towards the neighbours' and the pinned values).
+    c0Fs = c0 * (F[2] + F[3])
+    c0Fs_w = c0Fs * inv_w
+    # Linearly implicit Euler (q1 advanced with the new q2): with J1 = df/dq1 = -c2 D G and
+    # J2 = df/dq2 = -(c1 D G + c0), G the switch's slope factor,
+    #     dq2 = h (f0 + h J1 q2) / (1 - h^2 J1 - h J2) = h (f0 - h c2 D G q2) / (a0 + a1 D G).
+    # Stable for any h (the tanh switch is stiff: slope c0 F c1 D / width).
+    a0 = 1.0 + h * c0
+    a1 = h * h * c2 + h * c1
+    hc2 = h * c2
     for k in range(ref.shape[0]):
-        tau = k * h
         # Neighbours extrapolated to first order from their messages at the interval start.
-        z1 = D * q1 - (n1 + n2 * tau + b * ref[k, 0])
-        z2 = D * q2 - (n2 + b * ref[k, 1])
+        z1 = D * q1 - n1 - (k * h) * n2 - b * ref[k, 0]
+        z2 = D * q2 - n2 - b * ref[k, 1]
         s = c2 * z1 + c1 * z2
-        Fs = F1 + F2
-        f0 = -s - c0 * q2
         if use_tanh > 0.5:
             th = np.tanh(s * inv_w)
-            f0 = f0 - c0 * Fs * th
-            gain = 1.0 + c0 * Fs * (1.0 - th * th) * inv_w
+            f0 = -(s + c0 * q2 + c0Fs * th)
+            DG = D * (1.0 + c0Fs_w * (1.0 - th * th))
         else:
-            f0 = f0 - c0 * Fs * np.sign(s)
-            gain = np.ones_like(s)
-        # Linearly implicit Euler (q1 advanced with the new q2): with J1 = df/dq1 and
-        # J2 = df/dq2, dq2 = h (f0 + h J1 q2) / (1 - h^2 J1 - h J2). Stable for any h.
-        J1 = -c2 * D * gain
-        J2 = -c1 * D * gain - c0
-        q2 = q2 + h * (f0 + h * J1 * q2) / (1.0 - h * h * J1 - h * J2)
+            f0 = -(s + c0 * q2 + c0Fs * np.sign(s))
+            DG = D * np.ones_like(s)
+        q2 = q2 + h * (f0 - hc2 * DG * q2) / (a0 + a1 * DG)
         q1 = q1 + h * q2
-        F1 = F1 - (h * g) * (D * F1 - nF1 - b * Fb[0])
-        F2 = F2 - (h * g) * (D * F2 - nF2 - b * Fb[1])
+    decay = np.exp(-(g * h * ref.shape[0]) * D)
+    for r in (2, 3):
+        target = (nb[r] + b * Fb[r - 2]) / D
+        F[r] = target + (F[r] - target) * decay
     F[0] = q1
     F[1] = q2
-    F[2] = F1
-    F[3] = F2
 
 
 def advance_all(
@@ -239,8 +241,8 @@ def advance_all(
         return state
     n = substep_count(dt, params)
     F = state.data.copy()
-    nb = neighbour_sums(F, table[0], table[1])
-    filter_substeps(F, nb, degree, pinning, reference_table(reference, t0, dt, n),
+    nb = choose(neighbour_sums, F.shape[1])(F, table[0], table[1])
+    choose(filter_substeps, F.shape[1])(F, nb, degree, pinning, reference_table(reference, t0, dt, n),
                     np.stack(reference.bounds), filter_constants(params), dt / n)
     return FilterState(F)
 
@@ -275,7 +277,7 @@ def advance_agent(
     nb, deg = message_sums(weights, messages)
     n = substep_count(dt, params)
     F = own.data.reshape(4, 1, 3).copy()
-    filter_substeps(F, nb, np.array([[deg + pinning]]), np.array([[pinning]]),
+    choose(filter_substeps, 1)(F, nb, np.array([[deg + pinning]]), np.array([[pinning]]),
                     reference_table(reference, t0, dt, n), np.stack(reference.bounds),
                     filter_constants(params), dt / n)
     return FilterMessage(F[:, 0, :])

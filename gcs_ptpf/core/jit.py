@@ -1,19 +1,29 @@
-"""Optional compilation of the core's array kernels with numba.
+"""Optional compilation of the core's array kernels with numba, chosen by problem size.
 
-The kernels are plain numpy code written so that numba's nopython mode also accepts it (no
-einsum, no keyword defaults, no Python objects). With numba installed (the ``fast`` extra) they
-are compiled on first use and cached; without it, or with ``GCS_PTPF_JIT=0``, the very same
-functions run as ordinary numpy. One source, two speeds: at N = 6 numpy's per-call overhead
-(~1 us a call, ~60 calls a step) dominates, and compilation removes it.
+Kernels are plain numpy functions (marked with :func:`kernel`) written so that numba's nopython
+mode also accepts them: no einsum, no keyword defaults, no Python objects. They run as numpy
+everywhere. :func:`fast` returns a numba-compiled twin of a kernel (compiled on first use,
+cached on disk) whose calls to other kernels go to *their* twins, so a whole tick runs compiled.
+
+Which to use is a size question, not a taste: at N = 6 numpy's per-call overhead (~1 us a call,
+~60 calls a tick) dominates and the compiled twin is 10x faster; at N = 1000 numpy's vectorised
+loops (SIMD transcendental functions) beat numba's element loops. Callers pick with
+:func:`choose`: compiled below :data:`SMALL_N` vehicles, numpy above. One source, two speeds.
+``GCS_PTPF_JIT=0`` (or no numba installed) disables compilation entirely.
 """
 
 from __future__ import annotations
 
 import os
+import types
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+# LLVM optimisation level 1: compiles the whole law in ~1/3 of the time of the default (3) for
+# ~10 % less speed. Set NUMBA_OPT yourself to override.
+os.environ.setdefault("NUMBA_OPT", "1")
 
 try:  # pragma: no cover - depends on the environment
     import numba as _numba
@@ -21,15 +31,48 @@ except ImportError:  # pragma: no cover
     _numba = None
 
 ENABLED: bool = _numba is not None and os.environ.get("GCS_PTPF_JIT", "1") != "0"
+#: vehicles at or below which the compiled twins are used
+SMALL_N = int(os.environ.get("GCS_PTPF_JIT_MAX_N", "200"))
+
+_KERNELS: dict[str, Callable[..., Any]] = {}
+_TWINS: dict[str, Callable[..., Any]] = {}
 
 
-def jit(fn: F) -> F:
-    """Compile ``fn`` with ``numba.njit(cache=True)`` when enabled; otherwise return it unchanged."""
+def kernel(fn: F) -> F:
+    """Register ``fn`` as a kernel; it is returned unchanged (the numpy implementation)."""
+    if fn.__name__ in _KERNELS and _KERNELS[fn.__name__] is not fn:
+        raise RuntimeError(f"two kernels named {fn.__name__!r}")
+    _KERNELS[fn.__name__] = fn
+    return fn
+
+
+def fast(fn: F) -> F:
+    """The compiled twin of kernel ``fn`` (``fn`` itself when compilation is off)."""
     if not ENABLED:
         return fn
-    return _numba.njit(cache=True, nogil=True)(fn)  # type: ignore[no-any-return,union-attr]
+    name = fn.__name__
+    twin = _TWINS.get(name)
+    if twin is None:
+        g = dict(fn.__globals__)
+        twin_fn = types.FunctionType(fn.__code__, g, name, fn.__defaults__, fn.__closure__)
+        twin_fn.__qualname__ = fn.__qualname__
+        twin_fn.__module__ = fn.__module__
+        twin = _numba.njit(cache=True, nogil=True)(twin_fn)  # type: ignore[union-attr]
+        _TWINS[name] = twin
+        # Calls from this twin to other kernels go to their twins (resolved at compile time).
+        for callee in fn.__code__.co_names:
+            if callee in _KERNELS and callee != name:
+                g[callee] = fast(_KERNELS[callee])
+    return twin  # type: ignore[return-value]
 
 
-def backend() -> str:
+def choose(fn: F, n: int) -> F:
+    """``fast(fn)`` for ``n <= SMALL_N`` vehicles, else the numpy ``fn``."""
+    return fast(fn) if ENABLED and n <= SMALL_N else fn
+
+
+def backend(n: int | None = None) -> str:
     """'numba <version>' or 'numpy' (for benchmarks and metrics)."""
-    return f"numba {_numba.__version__}" if ENABLED and _numba is not None else "numpy"
+    if ENABLED and _numba is not None and (n is None or n <= SMALL_N):
+        return f"numba {_numba.__version__}"
+    return "numpy"

@@ -38,7 +38,7 @@ from gcs_ptpf.core.filters import (
     reference_table,
     substep_count,
 )
-from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.jit import choose, kernel
 from gcs_ptpf.core.reference import Reference
 from gcs_ptpf.core.topology import Graph
 
@@ -122,7 +122,7 @@ class LawOutput:
 AVOID_NONE, AVOID_BOUNDED, AVOID_PRINTED = 0, 1, 2
 
 
-@jit
+@kernel
 def command_kernel(
     P: NDArray, Q: NDArray, q1: NDArray, q2: NDArray, delta: NDArray, gamma: NDArray,
     rho1: NDArray, rho2: NDArray, K1: NDArray, K2: NDArray, v_max: float, feedforward: bool,
@@ -151,7 +151,7 @@ def command_kernel(
     return u_sat, norm, saturated, nonfinite, active
 
 
-@jit
+@kernel
 def law_kernel(
     F: NDArray, idx: NDArray, w: NDArray, D: NDArray, b: NDArray, ref: NDArray, Fb: NDArray,
     fc: NDArray, hf: float,
@@ -255,7 +255,7 @@ class FormationLaw:
         n = F.shape[1]
         terms = np.empty((7, n, 3))
         u_av = np.empty((n, 3))
-        u, norm, sat, nonf, active = law_kernel(
+        u, norm, sat, nonf, active = choose(law_kernel, n)(
             F, a.idx, a.w, a.D, a.b, ref, a.Fb, a.fc, hf, P, Q, a.delta, a.gamma, rho1, rho2,
             a.K1, a.K2, a.v_max, a.feedforward, a.a_max, a.avoid_form, a.K3, a.ac,
             P_ob, Q_ob, radius, a.a_printed, terms, u_av,
@@ -323,7 +323,7 @@ class AgentLaw:
         u_av = np.empty((1, 3))
         q1 = m.data[0:1].copy()
         q2 = m.data[1:2].copy()
-        u, norm, sat, nonf, active = command_kernel(
+        u, norm, sat, nonf, active = choose(command_kernel, 1)(
             np.asarray(P, dtype=float).reshape(1, 3), np.asarray(Q, dtype=float).reshape(1, 3),
             q1, q2, self.delta, self.gamma, rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward,
             a.a_max, a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av,

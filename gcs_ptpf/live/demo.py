@@ -32,13 +32,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="mock autopilot for every vehicle (default: the mission's, PX4)")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto")
+    parser.add_argument("--in-process", action="store_true",
+                        help="run the mock swarm in a thread of this process instead of a child")
 
 
 def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | None = None,
              autopilot: str | None = None, figures: bool = True, status: str = "auto",
-             **mock_options: object) -> RunResult:
-    """Fly ``mission`` against an in-process mock swarm; write the outputs into ``out``."""
+             in_process: bool = False, **mock_options: object) -> RunResult:
+    """Fly ``mission`` against a mock swarm; write the outputs into ``out``.
+
+    The swarm runs in a child process (its own interpreter, as ``sitl-mock`` would) and publishes
+    its ground truth through shared memory; ``in_process=True`` runs it in a thread instead.
+    """
     from sitl_mock import MockSwarm
+    from sitl_mock.process import MockProcess
 
     kwargs: dict[str, object] = {"speedup": speedup, "telemetry_rate": mission.flight.rate}
     if autopilot:
@@ -46,7 +53,8 @@ def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | N
     if autopilot == "ardupilot":
         kwargs["transport"] = "both"
     kwargs.update(mock_options)
-    swarm = MockSwarm.from_mission(mission, **kwargs)
+    swarm: MockSwarm | MockProcess = (MockSwarm.from_mission(mission, **kwargs) if in_process
+                                      else MockProcess(mission=mission, **kwargs))
     tlog = out / "run.tlog"
     with swarm, recording(tlog) as writer:
         endpoints = {}
@@ -73,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission)
     speedup = 1.0 if args.realtime else args.speedup
     result = run_demo(mission, args.out, speedup, duration=args.duration, autopilot=args.autopilot,
-                      figures=not args.no_figures, status=args.status)
+                      figures=not args.no_figures, status=args.status, in_process=args.in_process)
     m = result.metrics_truth or result.metrics
     v = m["verdict"]
     ok = v["envelopes_held"] and v["settled_within_rho_inf"] and v["collision_free"]

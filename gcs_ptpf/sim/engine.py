@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.core.controller import saturate_kernel
-from gcs_ptpf.core.jit import jit
+from gcs_ptpf.core.jit import kernel
 from gcs_ptpf.core.law import law_kernel
 from gcs_ptpf.metrics import metrics_kernel
 from gcs_ptpf.plant import hold_kernel, near_ground, step_kernel
@@ -23,7 +23,7 @@ from gcs_ptpf.plant import hold_kernel, near_ground, step_kernel
 RECORD_ROWS = ("P", "Q", "u", "q1", "v", "xi1", "xi2", "u_avoid")
 
 
-@jit
+@kernel
 def run_ticks(
     k0: int, k1: int, every: int,
     plant: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray],
@@ -62,7 +62,7 @@ def run_ticks(
     avoid_form = int(form_f)
     ts, ref_tab, rho1_tab, rho2_tab, Pd_tab, obs_tab, Q_ob, radius, settle, wP, wQ, no_ref = tables
     (max_xi1, max_xi2, viol1, viol2, final_err, min_dist, coll, peak, sat_n, nonf_n,
-     active_n, active_hist, _unused) = acc
+     active_n, active_hist, raw_peak) = acc
     rec_t, rec_vec, rec_env, rec_obs, rec_active = rec
     n = P.shape[0]
     delay = pending.shape[0]
@@ -73,13 +73,14 @@ def run_ticks(
         j = k - k0
         t = ts[j]
         ref = ref_tab[j] if k > 0 else no_ref  # sub-steps of [t_(k-1), t_k)
-        u, _norm, sat, nonf, active = law_kernel(
+        u, norm, sat, nonf, active = law_kernel(
             F, idx, w, D, b, ref, Fb, fc, hf, P, Q, delta, gamma, rho1_tab[j], rho2_tab[j],
             K1, K2, v_max, feedforward, a_max, avoid_form, K3, ac, obs_tab[j], Q_ob, radius,
             a_printed, terms, u_av)
         metrics_kernel(t, P, Q, F[0], terms[2], rho1_tab[j], rho2_tab[j], Pd_tab[j], u, delta,
                        gamma, settle, obs_tab[j], radius, max_xi1, max_xi2, viol1, viol2,
                        final_err, min_dist, coll, peak)
+        raw_peak[:] = np.maximum(raw_peak, norm)
         sat_n += np.where(sat, 1, 0)
         nonf_n += np.where(nonf, 1, 0)
         active_n += np.where(active, 1, 0)

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.filters import substep_count
-from gcs_ptpf.core.jit import backend
+from gcs_ptpf.core.jit import backend, choose
 from gcs_ptpf.core.law import FormationLaw, LawConfig
 from gcs_ptpf.disturbance import PaperDisturbance
 from gcs_ptpf.errors import MissionError
@@ -152,8 +152,8 @@ def _run(
         hist = np.zeros((k1 - k0 if hist_on else 0, n, m), dtype=np.bool_)
         accs = (acc.max_xi1, acc.max_xi2, acc.violations1, acc.violations2, acc.final_error,
                 acc.min_distance, acc.collisions, acc.peak_accel, acc.saturated, acc.nonfinite,
-                acc.active_samples, hist, np.zeros(0))
-        run_ticks(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
+                acc.active_samples, hist, acc.raw_peak)
+        choose(run_ticks, n)(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
                   law_arrays, law_c, tables, accs, rec)
         if hist_on:
             acc.fold_activity(ts, hist)
@@ -176,7 +176,7 @@ def _run(
     metrics["control_rate"] = mission.control_rate
     metrics["physics_rate"] = mission.physics_rate
     metrics["delay_steps"] = delay
-    metrics["backend"] = backend()
+    metrics["backend"] = backend(n)
     metrics["wall_seconds"] = wall
     metrics["realtime_factor"] = (T / wall) if wall > 0 else None
     return SimulationResult(metrics, traj, wall, T)

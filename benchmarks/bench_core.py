@@ -1,0 +1,134 @@
+"""Benchmark of the control core and the simulator (issue 2). A script, not a test.
+
+    .venv/bin/python benchmarks/bench_core.py            # numba (if installed) and numpy
+    .venv/bin/python benchmarks/bench_core.py --quick    # fewer repetitions
+
+Measures, in one run on this machine:
+1. microseconds per control step of :meth:`FormationLaw.step` (filters + controller +
+   avoidance + saturation, the call the live loop makes) for N = 6, 100, 1000, 10000 vehicles
+   with 2 and 20 obstacles placed inside the formation (so the avoidance path is exercised);
+2. simulated seconds per wall second of ``gcs-ptpf simulate`` for each mission;
+3. the batched Monte Carlo: 1000 random starts of paper_flight.toml in one run.
+Each backend (numba-compiled kernels, plain numpy) runs in its own subprocess
+(``GCS_PTPF_JIT=0`` for numpy); compilation is excluded (a warm-up call first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> str:
+    cpu = "?"
+    try:
+        for line in subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout.splitlines():
+            if line.startswith("Model name"):
+                cpu = line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def worker(quick: bool) -> dict:
+    import numpy as np
+
+    from gcs_ptpf.core.jit import backend
+    from gcs_ptpf.core.law import FormationLaw, ObstacleField
+    from gcs_ptpf.core.topology import Graph
+    from gcs_ptpf.mission import load_mission
+    from gcs_ptpf.sim.simulator import simulate, simulate_batch
+
+    out: dict = {"backend": backend(), "step_us": {}, "missions": {}}
+    base = load_mission(ROOT / "mission_configs" / "paper_flight.toml")
+    rng = np.random.default_rng(0)
+    for n in (6, 100, 1000, 10000):
+        from dataclasses import replace
+
+        cfg = replace(base.law, graph=Graph.chain(n),
+                      delta=np.arange(1, n + 1)[:, None] * np.array([4.0, 0, 0]),
+                      gamma=np.tile([0.0, 1.0, 0.0], (n, 1)))
+        for m in (2, 20):
+            law = FormationLaw(cfg)
+            law.start(0.0)
+            P = cfg.delta + rng.uniform(0, 5, (n, 3)) + np.array([0, 0, 3.0])
+            Q = rng.normal(0, 1, (n, 3))
+            idx = rng.integers(0, n, m)
+            field = ObstacleField(P[idx] + rng.normal(0, 1.0, (m, 3)), rng.normal(0, 1, (m, 3)),
+                                  np.full(m, 0.3))
+            h = 0.02
+            law.step(0.0, P, Q, field.at(0.0))  # warm-up (compilation)
+            reps = max(20, int((2e5 if not quick else 5e4) / n))
+            t0 = time.perf_counter()
+            for k in range(1, reps + 1):
+                law.step(k * h, P, Q, field.at(k * h))
+            us = (time.perf_counter() - t0) / reps * 1e6
+            out["step_us"][f"N={n},M={m}"] = round(us, 1)
+    for name in ("paper", "paper_intent", "paper_flight", "field_lawnmower"):
+        mission = load_mission(ROOT / "mission_configs" / f"{name}.toml")
+        simulate(mission, duration=0.5, record=False)  # warm-up
+        res = simulate(mission, record=False, duration=10.0 if quick else None)
+        out["missions"][name] = {"rate": mission.control_rate, "realtime_factor": round(res.realtime_factor, 1),
+                                 "simulated_s": res.simulated_seconds, "wall_s": round(res.wall_seconds, 3)}
+    seeds = 100 if quick else 1000
+    simulate_batch(base, 2, duration=0.5)  # warm-up
+    t0 = time.perf_counter()
+    mc = simulate_batch(base, seeds)
+    out["montecarlo"] = {"seeds": seeds, "wall_s": round(time.perf_counter() - t0, 2),
+                         "runs_with_violations": mc.metrics["runs_with_violations"],
+                         "runs_not_settled": mc.metrics["runs_not_settled"],
+                         "runs_with_collisions": mc.metrics["runs_with_collisions"],
+                         "max_xi1_p99": round(mc.metrics["distribution"]["max_xi1"]["p99"], 3),
+                         "max_xi2_p99": round(mc.metrics["distribution"]["max_xi2"]["p99"], 3),
+                         "final_error_over_rho_inf_max": round(
+                             mc.metrics["distribution"]["final_error_over_rho_inf"]["max"], 3)}
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--json", type=Path, help="write the results here too")
+    ap.add_argument("--backends", default="numba,numpy")
+    args = ap.parse_args()
+    if args.worker:
+        print(json.dumps(worker(args.quick)))
+        return 0
+    results = []
+    for b in args.backends.split(","):
+        env = dict(os.environ, GCS_PTPF_JIT="0" if b == "numpy" else "1")
+        cmd = [sys.executable, __file__, "--worker"] + (["--quick"] if args.quick else [])
+        p = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+        results.append(json.loads(p.stdout.strip().splitlines()[-1]))
+    print(f"# core benchmark, {time.strftime('%Y-%m-%d')}, {machine()}\n")
+    print("| control step (us) | " + " | ".join(r["backend"] for r in results) + " |")
+    print("|---|" + "---:|" * len(results))
+    for key in results[0]["step_us"]:
+        print(f"| {key} | " + " | ".join(str(r["step_us"][key]) for r in results) + " |")
+    print("\n| mission (control rate) | " + " | ".join(f"{r['backend']} x real time" for r in results) + " |")
+    print("|---|" + "---:|" * len(results))
+    for key in results[0]["missions"]:
+        rate = results[0]["missions"][key]["rate"]
+        print(f"| {key} ({rate:g} Hz) | " + " | ".join(str(r["missions"][key]["realtime_factor"])
+                                                    for r in results) + " |")
+    print("\n| Monte Carlo, paper_flight | " + " | ".join(r["backend"] for r in results) + " |")
+    print("|---|" + "---:|" * len(results))
+    for key in results[0]["montecarlo"]:
+        print(f"| {key} | " + " | ".join(str(r["montecarlo"][key]) for r in results) + " |")
+    if args.json:
+        args.json.write_text(json.dumps({"machine": machine(), "date": time.strftime("%Y-%m-%d"),
+                                         "results": results}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""Compile (and cache on disk) the kernels the simulator, the live loop and the mock use.
+
+``python -m gcs_ptpf.core.warmup`` runs a few ticks of every path once, so that the first
+mission, test or demo does not pay numba's one-time compilation (tens of seconds). Without
+numba it returns at once.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from gcs_ptpf.core.jit import ENABLED
+
+
+def warm_up() -> float:
+    """Run every compiled path once; returns the seconds it took."""
+    if not ENABLED:
+        return 0.0
+    from gcs_ptpf.core.law import AgentLaw, FormationLaw, ObstacleField
+    from gcs_ptpf.core.reference import LineReference
+    from gcs_ptpf.disturbance import PaperDisturbance
+    from gcs_ptpf.metrics import MetricsAccumulator
+    from gcs_ptpf.mission import DEFAULT_ORIGIN
+    from gcs_ptpf.plant import Plant, PlantParams
+    from gcs_ptpf.sim.simulator import law_config_for, simulate
+    from gcs_ptpf.warmup_mission import small_mission
+
+    t0 = time.perf_counter()
+    mission = small_mission()
+    for avoidance in (True, False):
+        simulate(mission, duration=0.1, record=True, avoidance=avoidance)
+    cfg = law_config_for(mission)
+    n = cfg.count
+    law = FormationLaw(cfg)
+    law.start(0.0)
+    P = mission.vehicles.spawn + np.array([0.0, 0.0, 1.0])
+    Q = np.zeros((n, 3))
+    obs = ObstacleField(P[:1] + 0.5, np.ones((1, 3)), np.array([0.3]))
+    for t in (0.0, 0.02):
+        out = law.step(t, P, Q, obs.at(t))
+    agent = AgentLaw(cfg, 0)
+    agent.start(0.0)
+    agent.step(0.02, P[0], Q[0], {}, obs.at(0.02))
+    acc = MetricsAccumulator(cfg.delta, cfg.gamma, np.ones(3), np.ones(3), np.array([0.3]))
+    acc.update(0.0, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, np.zeros(3), out.u,
+               obs.at(0.0).position, out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+    for ground in (True, False):
+        plant = Plant(P, None, PlantParams(a_max=10.0, lag=0.05, ground=ground), PaperDisturbance(n))
+        plant.step(np.zeros((n, 3)), 0.0, 0.001)
+        plant.hold(np.zeros((n, 3)), 0.0, 0.001, 20)
+    _ = (LineReference, DEFAULT_ORIGIN)
+    return time.perf_counter() - t0
+
+
+if __name__ == "__main__":
+    print(f"compiled the kernels in {warm_up():.1f} s")
