@@ -30,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def machine() -> str:
     cpu = "?"
     try:
-        for line in subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout.splitlines():
+        lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
+        for line in lscpu.splitlines():
             if line.startswith("Model name"):
                 cpu = line.split(":", 1)[1].strip()
     except OSError:
@@ -76,8 +77,9 @@ def worker(quick: bool) -> dict:
         mission = load_mission(ROOT / "mission_configs" / f"{name}.toml")
         simulate(mission, duration=0.5, record=False)  # warm-up
         res = simulate(mission, record=False, duration=10.0 if quick else None)
-        out["missions"][name] = {"rate": mission.control_rate, "realtime_factor": round(res.realtime_factor, 1),
-                                 "simulated_s": res.simulated_seconds, "wall_s": round(res.wall_seconds, 3)}
+        out["missions"][name] = {
+            "rate": mission.control_rate, "realtime_factor": round(res.realtime_factor, 1),
+            "simulated_s": res.simulated_seconds, "wall_s": round(res.wall_seconds, 3)}
     seeds = 100 if quick else 1000
     simulate_batch(base, 2, duration=0.5)  # warm-up
     t0 = time.perf_counter()

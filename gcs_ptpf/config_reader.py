@@ -25,7 +25,8 @@ class Section:
 
     def __init__(self, data: Any, path: str, source: str) -> None:
         if not isinstance(data, dict):
-            raise MissionError(f"{source}: {path or 'top level'}: expected a table, got {type(data).__name__}")
+            where = path or "top level"
+            raise MissionError(f"{source}: {where}: expected a table, got {type(data).__name__}")
         self.data = data
         self.path = path
         self.source = source

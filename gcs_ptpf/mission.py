@@ -180,10 +180,7 @@ class Mission:
     def initial_errors(self, spawn: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """e1(0) = P(0) - q1(0) - delta (15), with q1(0) from the filters' initial mode."""
         P0 = self.vehicles.spawn if spawn is None else spawn
-        if self.law.filter_initial == "reference":
-            q10 = self.reference.position(0.0)
-        else:
-            q10 = np.zeros(3)
+        q10 = self.reference.position(0.0) if self.law.filter_initial == "reference" else np.zeros(3)
         return P0 - q10 - self.law.delta
 
     def validate_initial_errors(self, spawn: NDArray[np.float64] | None = None) -> None:
@@ -209,6 +206,12 @@ class Mission:
         return replace(self, **changes)
 
 
+TOP_LEVEL = frozenset({
+    "mission", "reference", "vehicles", "formation", "vehicle", "topology", "filter", "envelope",
+    "controller", "avoidance", "obstacles", "disturbance", "control", "simulation", "check", "flight",
+})
+
+
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission TOML file."""
     p = Path(path)
@@ -226,6 +229,10 @@ def load_mission(path: str | Path) -> Mission:
 def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
     """Validate a parsed TOML document into a :class:`Mission`."""
     top = Section(data, "", source)
+    unknown = sorted(set(data) - TOP_LEVEL)
+    if unknown:
+        raise MissionError(f"{source}: unknown section(s) {', '.join(map(repr, unknown))}; "
+                           f"known: {', '.join(sorted(TOP_LEVEL))}")
     ms = top.section("mission", required=True)
     name = ms.string("name")
     description = ms.string("description", "")
@@ -268,6 +275,8 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
             estimator_gain=flt.number("estimator_gain", 1.0, gt=0),
             max_substep=flt.number("max_substep", 0.005, gt=0),
         )
+    except MissionError:
+        raise
     except ValueError as exc:
         raise MissionError(f"{source}: {exc}") from exc
     filter_initial = flt.string("initial", "reference", ("reference", "zero"))
@@ -303,6 +312,8 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
                 form=avs.string("form", "bounded", ("bounded", "printed-experimental")),
                 sigma_epsilon=avs.number("sigma_epsilon", 0.05, gt=0),
             )
+        except MissionError:
+            raise
         except ValueError as exc:
             raise MissionError(f"{source}: {exc}") from exc
     else:
@@ -400,16 +411,17 @@ def _reference(sec: Section) -> Reference:
         wp = sec.matrix("waypoints")
         if wp.shape[0] < 2:
             raise sec.fail("waypoints", "a path needs at least two waypoints")
+        speed = sec.number("speed", gt=0)
+        accel = sec.number("accel", gt=0)
+        turn_radius = sec.number("turn_radius", 0.0, ge=0)
+        start_speed = sec.number("start_speed", 0.0, ge=0)
+        start_time = sec.number("start_time", 0.0, ge=0)
+        if start_speed > speed:
+            raise sec.fail("start_speed", f"must be <= speed ({speed}), got {start_speed}")
         try:
-            ref = PathReference(
-                wp,
-                speed=sec.number("speed", gt=0),
-                accel=sec.number("accel", gt=0),
-                turn_radius=sec.number("turn_radius", 0.0, ge=0),
-                start_speed=sec.number("start_speed", 0.0, ge=0),
-                start_time=sec.number("start_time", 0.0, ge=0),
-            )
-        except ValueError as exc:
+            ref = PathReference(wp, speed=speed, accel=accel, turn_radius=turn_radius,
+                                start_speed=start_speed, start_time=start_time)
+        except ValueError as exc:  # geometry: legs, turns, length
             raise sec.fail("waypoints", str(exc)) from exc
     sec.finish()
     return ref
@@ -495,7 +507,8 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
                 raise s.fail("local_offset", "give local_origin or local_offset, not both")
             s.finish()
         if sysid > 255:
-            raise MissionError(f"{top.source}: vehicles.sysid_base: vehicle {num} would get system id {sysid} > 255")
+            raise MissionError(
+                f"{top.source}: vehicles.sysid_base: vehicle {num} would get system id {sysid} > 255")
         specs.append(VehicleSpec(num, sysid, np.array(sp), np.array(dl), np.array(gm), endpoint,
                                  autopilot, local_origin, local_offset))
     ids = [v.sysid for v in specs]

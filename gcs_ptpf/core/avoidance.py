@@ -28,19 +28,24 @@ and no push on an axis the vehicle is not already moving along). On the *clearan
 
 ``Q_perp = Q_i - Q_ob - Q_ib n`` is the relative velocity across the line of sight. The push is
 zero at the edge of the safety zone (no jolt on entry), grows as the clearance shrinks, and is
-bounded by ``K3 (1/x_min - 1/dis_saf) (1 + 2 c)`` per obstacle: a bounded term in (19), which
+bounded by ``K3 (1/x_min - 1/dis_saf) GRAD_CAP`` per obstacle (the gradient's norm is capped, as a
+fast crossing makes ``c Q_perp / d`` large): a bounded term in (19), which
 the paper's proof absorbs like the disturbance (so the envelopes still hold). The velocity-aware
 terms steer across the line of sight and brake the closing speed.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_ptpf.core.jit import kernel
+
+#: cap on |grad_P x + grad_Q x| per pair, so the push is bounded whatever the crossing speed
+GRAD_CAP = 3.0
 
 
 @dataclass(frozen=True)
@@ -170,9 +175,13 @@ def repulsion_kernel(
     if not on.any():
         return u, active
     gP, gQ = pair_gradients(d, closing, unit, vrel, c[2])
+    grad = gP + gQ
+    # Bounded by construction: a fast crossing makes c |Q_perp| / d large; cap the direction's norm.
+    gnorm = np.sqrt((grad * grad).sum(axis=1))
+    grad = grad * np.minimum(1.0, GRAD_CAP / np.maximum(gnorm, 1e-12)).reshape(-1, 1)
     x = np.maximum(clearance, c[3])
     mag = np.where(on, 1.0 / x - 1.0 / c[0], 0.0)
-    push = (gP + gQ) * mag.reshape(-1, 1) * K3
+    push = grad * mag.reshape(-1, 1) * K3
     sel = np.nonzero(on)[0]
     for j in sel:  # few active pairs; a vehicle may be pushed by several obstacles
         u[ii[j]] += push[j]
@@ -257,11 +266,15 @@ def _f(*arrays: NDArray) -> tuple[NDArray, ...]:
     return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
 
 
-def repulsion_bound(params: AvoidanceParams, closing_speed: float) -> float:
-    """Upper bound on |u_av| per obstacle for closing speeds up to ``closing_speed`` (per axis K3 max)."""
+def repulsion_bound(params: AvoidanceParams, closing_speed: float = math.inf) -> float:
+    """Upper bound on |u_av| per obstacle: ``max(K3) (1/x_min - 1/dis_saf) min(GRAD_CAP, 1 + 2c)``.
+
+    ``1 + 2c`` (``c = closing_speed / a_brake``) bounds the gradient while the crossing speed is
+    below the distance rate (|Q_perp| <= d); :data:`GRAD_CAP` bounds it always.
+    """
     c = closing_speed / params.a_brake
     mag = 1.0 / params.min_clearance - 1.0 / params.dis_saf
-    return float(np.max(params.K3)) * mag * (1.0 + 2.0 * c)
+    return float(np.max(params.K3)) * mag * max(min(GRAD_CAP, 1.0 + 2.0 * c), 1.0)
 
 
 def printed_avoidance_experimental(

@@ -67,7 +67,11 @@ class Envelope:
         if np.any(ll <= 0):
             raise ValueError(f"l must be > 0 on every axis, got {ll.tolist()}")
         if settling_time is None:
-            T = paper_settling_time(r0, ri, ll)
+            with np.errstate(over="ignore"):
+                T = paper_settling_time(r0, ri, ll)
+            if not np.all(np.isfinite(T)):
+                raise ValueError(f"the settling time (rho0 - rho_inf)^(1 + l) overflows: {T.tolist()}; "
+                                 "give settling_time explicitly")
         else:
             T = np.broadcast_to(np.asarray(settling_time, dtype=float), (3,)).copy()
             if np.any(~np.isfinite(T)) or np.any(T <= 0):

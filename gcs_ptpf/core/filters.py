@@ -35,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_ptpf.core.reference import Reference
 from gcs_ptpf.core.jit import choose, kernel
+from gcs_ptpf.core.reference import Reference
 
 
 @dataclass(frozen=True)
@@ -110,14 +110,19 @@ class FilterState:
     ) -> FilterState:
         """Initial filter states.
 
-        ``"reference"``: every agent starts at ``P_d(t0), dP_d(t0)`` (the mission plan, which every
-        vehicle loads before take-off, includes the reference's start); bound estimates start at
-        zero, as nothing but the pinned agents knows them. ``"zero"``: all states zero.
+        ``"reference"``: every agent starts at ``P_d(t0), dP_d(t0)`` with the bound estimates at
+        the reference's own bounds ``F1, F2``: the mission plan, which every vehicle loads before
+        take-off, contains the reference. (Starting the estimates at zero, each hop of a chain
+        lags a moving leader until the consensus has carried F down it: 0.8 m at the sixth
+        vehicle 2 s in.) ``"zero"``: all states zero, the estimator starts from nothing.
         """
         data = np.zeros((4, count, 3))
         if mode == "reference":
             data[0] = reference.position(t0)
             data[1] = reference.velocity(t0)
+            F1, F2 = reference.bounds
+            data[2] = F1
+            data[3] = F2
         elif mode != "zero":
             raise ValueError(f"filter initial mode must be 'reference' or 'zero', got {mode!r}")
         return cls(data)

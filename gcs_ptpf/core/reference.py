@@ -8,7 +8,8 @@ these, see docs/equations.md). A reference therefore reports them.
 - :class:`PathReference`: waypoints joined by straight legs whose corners are rounded by
   tangent circular arcs (fillets), flown at a cruise speed with a trapezoidal speed profile
   (accelerate from ``start_speed``, cruise, brake to a stop at the last waypoint, then hold).
-  Speed is bounded by ``speed``; acceleration by ``max(accel, speed^2 / turn_radius)``.
+  Speed is bounded by ``speed``; acceleration by ``hypot(accel, speed^2 / turn_radius)`` (the
+  speed may change on an arc).
 """
 
 from __future__ import annotations
@@ -123,6 +124,11 @@ class PathReference(Reference):
 
     def _profile(self) -> None:
         v, a, v0, L = self.speed, self.accel, self.start_speed, self._length
+        if v0 * v0 / (2 * a) > L:
+            raise ValueError(
+                f"the path is {L:.3f} m long: too short to stop from start_speed {v0} m/s at "
+                f"accel {a} m/s^2 (needs {v0 * v0 / (2 * a):.3f} m)"
+            )
         d_acc = (v * v - v0 * v0) / (2 * a)
         d_dec = v * v / (2 * a)
         if d_acc + d_dec > L:  # triangular profile: peak speed below cruise
@@ -213,16 +219,17 @@ class PathReference(Reference):
         return self.start_time + self.duration
 
     def _sampled_bounds(self) -> tuple[NDArray, NDArray]:
-        # Per-axis suprema: sampled finely, then padded by the one-sample change bound.
+        # Per-axis suprema. |dP_d| <= v_peak and |ddP_d| <= sqrt(accel^2 + (v_peak^2 / r)^2) (the
+        # tangential and centripetal parts at once, when the speed changes on an arc) hold for
+        # every axis the path moves on; a sample grid would miss peaks between its points.
         n = max(2000, int(self.duration * 200))
         ts = self.start_time + np.linspace(0.0, self.duration, n)
         _, vel, acc = self._eval(ts)
-        amax = max(self.accel, self._vpeak**2 / self.turn_radius if self.turn_radius > 0 else 0.0)
-        dt = self.duration / (n - 1)
-        vmax, amax_axis = np.abs(vel).max(axis=0), np.abs(acc).max(axis=0)
-        # An axis that moves may peak between samples by at most amax * dt.
-        F1 = np.where(vmax > 0, np.minimum(vmax + amax * dt, self._vpeak), 0.0)
-        return F1, amax_axis
+        centripetal = self._vpeak**2 / self.turn_radius if self.turn_radius > 0 else 0.0
+        a_bound = math.hypot(self.accel, centripetal)
+        moves = np.abs(vel).max(axis=0) > 0
+        turns = np.abs(acc).max(axis=0) > 0
+        return np.where(moves, self._vpeak, 0.0), np.where(turns, a_bound, 0.0)
 
     @property
     def bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -209,28 +209,48 @@ class Graph:
             )
 
     def lemma1(self) -> Lemma1:
-        """Lemma 1: theta = (L + B)^-1 1 > 0, P = diag(1/theta), Q = P(L+B) + (L+B)^T P > 0."""
+        """Lemma 1 as printed, and the version that holds for every digraph meeting Assumption 1.
+
+        Printed: theta = (L + B)^-1 1 > 0, P = diag(1/theta), Q = P(L + B) + (L + B)^T P > 0.
+        The last claim is false for some digraphs (e.g. two vehicles, 2 pinned, a_12 = 10,
+        a_21 = 1: lambda_min(Q) = -1.16); it holds for undirected (balanced) graphs. What holds
+        for every non-singular M-matrix H = L + B (Qu's lemma) is P = diag(zeta_i / eta_i) with
+        eta = H^-1 1 and zeta = H^-T 1; both are reported.
+        """
         self.validate()
         H = self.laplacian + np.diag(self.pinning)
         theta = np.linalg.solve(H, np.ones(self.count))
         P = np.diag(1.0 / theta)
         Q = P @ H + H.T @ P
         eig = np.linalg.eigvalsh(0.5 * (Q + Q.T))
-        return Lemma1(theta=theta, P=P, Q=Q, lambda_min_Q=float(eig[0]))
+        zeta = np.linalg.solve(H.T, np.ones(self.count))
+        Pq = np.diag(zeta / theta)
+        Qq = Pq @ H + H.T @ Pq
+        eig_q = np.linalg.eigvalsh(0.5 * (Qq + Qq.T))
+        return Lemma1(theta=theta, P=P, Q=Q, lambda_min_Q=float(eig[0]), P_qu=Pq,
+                      lambda_min_Q_qu=float(eig_q[0]))
 
 
 @dataclass(frozen=True)
 class Lemma1:
-    """The quantities of Lemma 1, for the design check."""
+    """The quantities of Lemma 1 (printed, and Qu's version valid for any digraph)."""
 
     theta: NDArray[np.float64]
     P: NDArray[np.float64]
     Q: NDArray[np.float64]
     lambda_min_Q: float
+    P_qu: NDArray[np.float64]
+    lambda_min_Q_qu: float
 
     @property
     def holds(self) -> bool:
+        """Lemma 1 exactly as printed (P = diag(1/theta))."""
         return bool(np.all(self.theta > 0) and self.lambda_min_Q > 0)
+
+    @property
+    def holds_corrected(self) -> bool:
+        """With P = diag(zeta/eta): true whenever Assumption 1 holds."""
+        return bool(np.all(self.theta > 0) and self.lambda_min_Q_qu > 0)
 
 
 def neighbour_sum(idx: NDArray[np.int64], w: NDArray[np.float64], x: ArrayLike) -> NDArray[np.float64]:

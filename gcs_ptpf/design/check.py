@@ -214,11 +214,13 @@ def check_mission(
     # 4. Graph and dodging room.
     lem = law.graph.lemma1() if law.graph.count <= 2000 else None
     if lem is not None:
+        printed = "holds" if lem.holds else "fails for this digraph (the printed lemma is not general)"
         findings.append(Finding(
-            "graph (Assumption 1, Lemma 1)", lem.holds,
+            "graph (Assumption 1, Lemma 1)", lem.holds_corrected,
             f"every vehicle reachable from a pinned one; theta in [{lem.theta.min():.3g}, "
-            f"{lem.theta.max():.3g}], lambda_min(Q) = {lem.lambda_min_Q:.3g}",
-            {"lambda_min_Q": lem.lambda_min_Q}))
+            f"{lem.theta.max():.3g}]; printed Lemma 1: lambda_min(Q) = {lem.lambda_min_Q:.3g}, "
+            f"{printed}; with P = diag(zeta/theta): {lem.lambda_min_Q_qu:.3g}",
+            {"lambda_min_Q": lem.lambda_min_Q, "lambda_min_Q_corrected": lem.lambda_min_Q_qu}))
     if mission.obstacles.count and law.avoidance is not None:
         room = float(law.position_envelope.rho_inf.min() - mission.obstacles.radius.max())
         findings.append(Finding(

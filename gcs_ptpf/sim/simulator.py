@@ -83,6 +83,13 @@ def simulate(
                 progress, [v.number for v in mission.vehicles.specs])
 
 
+def _judge(mission: Mission) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    # Final errors are judged after the mission's own settling times against its own rho_inf,
+    # also for the ablation (whose constant envelopes have neither).
+    pe = mission.law.position_envelope
+    return pe.rho_inf, pe.settling_time
+
+
 def _run(
     mission: Mission,
     cfg: LawConfig,
@@ -107,10 +114,10 @@ def _run(
     la = law.arrays
     obstacles = mission.obstacles
     m = obstacles.count
+    rho_inf, settle_T = _judge(mission)
     acc = MetricsAccumulator(
-        cfg.delta, cfg.gamma, cfg.position_envelope.rho_inf, cfg.position_envelope.settling_time,
-        obstacles.radius, a_max=cfg.controller.a_max, track_intervals=track_intervals,
-        vehicle_numbers=numbers,
+        cfg.delta, cfg.gamma, rho_inf, settle_T, obstacles.radius, a_max=cfg.controller.a_max,
+        track_intervals=track_intervals, vehicle_numbers=numbers,
     )
     every = max(1, round(mission.control_rate / record_rate)) if record else 0
     n_rec = (steps - 1) // every + 1 if record else 0
@@ -130,7 +137,7 @@ def _run(
     law_c = np.concatenate([[hf, la.v_max, 1.0 if la.feedforward else 0.0, la.a_max,
                              la.avoid_form, la.a_printed], la.ac])
     wP, wQ = plant.disturbance_weights(hp, nsub)
-    settle = np.ascontiguousarray(cfg.position_envelope.settling_time, dtype=float)
+    settle = np.ascontiguousarray(settle_T, dtype=float)
     no_ref = np.zeros((0, 2, 3))
     hist_on = track_intervals and m > 0
     # Chunks bound the memory of the time tables (the disturbance table dominates).
@@ -169,7 +176,7 @@ def _run(
             xi1=vec[:, 5], xi2=vec[:, 6], u_avoid=vec[:, 7], rho1=rec[2][:, 0], rho2=rec[2][:, 1],
             P_d=rec[2][:, 2], obstacles=rec[3], avoid_active=rec[4], delta=cfg.delta,
             radii=obstacles.radius, dis_saf=cfg.avoidance.dis_saf if cfg.avoidance else 0.0,
-            settling_time=cfg.position_envelope.settling_time, vehicle_numbers=numbers,
+            settling_time=settle_T, vehicle_numbers=numbers,
         )
     metrics = acc.result()
     metrics["mission"] = mission.name
