@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
@@ -239,6 +240,12 @@ def simulate_batch(
 
 def _batch_summary(m: dict[str, Any], seeds: int, n: int, seed_base: int) -> dict[str, Any]:
     """Reduce K x N per-vehicle metrics to per-seed worst values and their distribution."""
+    with warnings.catch_warnings():  # a run shorter than the settling times has all-NaN finals
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _batch_summary_nan(m, seeds, n, seed_base)
+
+
+def _batch_summary_nan(m: dict[str, Any], seeds: int, n: int, seed_base: int) -> dict[str, Any]:
     veh = m["vehicles"]
 
     def worst(key: str) -> NDArray[np.float64]:
