@@ -68,11 +68,20 @@ def worker(quick: bool) -> dict:
             h = 0.02
             law.step(0.0, P, Q, field.at(0.0))  # warm-up (compilation)
             reps = max(20, int((2e5 if not quick else 5e4) / n))
+            # Transient: the first ticks (filters' switching functions unsaturated, birds among
+            # the vehicles); steady: after 20 s of ticks (the birds have flown on).
             t0 = time.perf_counter()
             for k in range(1, reps + 1):
                 law.step(k * h, P, Q, field.at(k * h))
-            us = (time.perf_counter() - t0) / reps * 1e6
-            out["step_us"][f"N={n},M={m}"] = round(us, 1)
+            first = (time.perf_counter() - t0) / reps * 1e6
+            start = max(reps + 1, 1000)
+            for k in range(reps + 1, start):
+                law.step(k * h, P, Q, field.at(k * h))
+            t0 = time.perf_counter()
+            for k in range(start, start + reps):
+                law.step(k * h, P, Q, field.at(k * h))
+            steady = (time.perf_counter() - t0) / reps * 1e6
+            out["step_us"][f"N={n},M={m}"] = f"{first:.0f} / {steady:.0f}"
     for name in ("paper", "paper_intent", "paper_flight", "field_lawnmower"):
         mission = load_mission(ROOT / "mission_configs" / f"{name}.toml")
         simulate(mission, duration=0.5, record=False)  # warm-up
@@ -112,7 +121,7 @@ def main() -> int:
         p = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
         results.append(json.loads(p.stdout.strip().splitlines()[-1]))
     print(f"# core benchmark, {time.strftime('%Y-%m-%d')}, {machine()}\n")
-    print("| control step (us) | " + " | ".join(r["backend"] for r in results) + " |")
+    print("| control step (us), transient / steady | " + " | ".join(r["backend"] for r in results) + " |")
     print("|---|" + "---:|" * len(results))
     for key in results[0]["step_us"]:
         print(f"| {key} | " + " | ".join(str(r["step_us"][key]) for r in results) + " |")
