@@ -18,6 +18,7 @@ ground station the frames come from the logged GPS_GLOBAL_ORIGIN, the ticks from
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 from dataclasses import dataclass, replace
@@ -125,7 +126,7 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
             replayed.append(cmd_ned)
             recorded.append(sent_row)
 
-    for rec_idx, kind, row in events:
+    for _record, kind, row in events:
         if kind == 0:
             i = index.get(int(lp.sysid[row]))
             if i is not None and np.all(np.isfinite(lp_cols[row])):
@@ -133,11 +134,9 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
         elif kind == 1:
             i = index.get(int(og.sysid[row]))
             if i is not None:
-                try:
+                with contextlib.suppress(ValueError):  # an invalid origin: keep the last good one
                     origins[i] = Geodetic.from_mavlink(int(og["latitude"][row]), int(og["longitude"][row]),
                                                        int(og["altitude"][row]))
-                except ValueError:
-                    pass
         else:
             ms = int(sp_ms[row])
             if ms != current_ms:

@@ -131,7 +131,4 @@ def _summary(result: RunResult, paths: dict[str, Path]) -> None:
           file=sys.stdout)
     for out_v in m.get("vehicles_out", []):
         print(f"  vehicle {out_v['vehicle']} put on hold at t = {out_v['t']:.2f} s: {out_v['reason']}")
-    for name, p in paths.items():
-        if name in ("metrics", "metrics_telemetry", "tlog", "trajectory_npz") or name.startswith("fig"):
-            pass
     print("wrote: " + ", ".join(str(p) for p in sorted({str(p) for p in paths.values()})))

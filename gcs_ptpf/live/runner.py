@@ -184,7 +184,8 @@ class LiveRunner:
             ap = link.autopilot
             if ap not in ("px4", "ardupilot"):
                 raise StartupError(f"vehicle {link.index + 1}: unsupported {ap} (PX4 or ArduPilot only)")
-            self.event("connected", link.index + 1, autopilot=ap, mode=link.heartbeat.mode if link.heartbeat else "")
+            mode = link.heartbeat.mode if link.heartbeat else ""
+            self.event("connected", link.index + 1, autopilot=ap, mode=mode)
 
     def localise(self) -> None:
         specs = self.mission.vehicles.specs
@@ -352,7 +353,7 @@ class LiveRunner:
             if self.stopped():
                 break
             now_m = self.clock.now() - t0
-            late = int(math.floor((now_m - t_k) / self.h + 1e-9))
+            late = math.floor((now_m - t_k) / self.h + 1e-9)
             if late >= 1:  # fell behind: skip to the latest tick rather than fly late
                 missed += late
                 k += late

@@ -47,8 +47,7 @@ class StatusView:
             worst = float(np.nanmax(np.abs(out.terms.xi1))) if out.terms.xi1.size else 0.0
             active = sum(h.active for h in runner.health)
             print(f"t = {t:6.2f} s  vehicles {active}/{len(runner.links)} active  max |xi1| "
-                  f"{worst:.3f}  missed ticks {len(runner.events and [e for e in runner.events if e['kind'] == 'missed_ticks'])}",
-                  flush=True)
+                  f"{worst:.3f}", flush=True)
             return
         self._live.update(self._table(runner, out, t))
 
@@ -66,7 +65,7 @@ class StatusView:
             hb = link.heartbeat
             age = (time.monotonic() - link.local.received) * runner.opt.speedup if link.local else math.inf
             xi = np.abs(out.terms.xi1[i])
-            xs = " ".join(f"[{'red' if x >= 0.9 else 'yellow' if x >= 0.7 else 'green'}]{x:4.2f}[/]" for x in xi)
+            xs = " ".join(f"[{_colour(x)}]{x:4.2f}[/]" for x in xi)
             near = "-"
             if obs.count:
                 d = np.linalg.norm(obs.at(t).position - P[i], axis=1) - obs.radius
@@ -80,3 +79,7 @@ class StatusView:
                 "active" if h.active else f"[red]{h.reason}[/]",
             )
         return table
+
+
+def _colour(xi: float) -> str:
+    return "red" if xi >= 0.9 else "yellow" if xi >= 0.7 else "green"

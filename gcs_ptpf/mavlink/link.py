@@ -10,6 +10,7 @@ receives or sends to a recorder (the two-way .tlog). Nothing here knows about th
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable
@@ -264,7 +265,5 @@ class VehicleLink:
         self.send_command(512, (float(message_id),))
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # closed twice, a dead serial port: nothing to do
             self.conn.close()
-        except Exception:  # closing twice or a dead serial port: nothing left to do
-            pass

@@ -8,8 +8,8 @@ from tlog_helpers import T0_US, LogBuilder, mavlink, simple_flight
 
 from gcs_ptpf.errors import UserError
 from gcs_ptpf.frames import Geodetic, enu_from_geodetic, geodetic_from_enu
-from gcs_ptpf.tlog import parse_tlog
 from gcs_ptpf.mavlink.modes import ARDUCOPTER_MODES, mode_name, px4_mode_name
+from gcs_ptpf.tlog import parse_tlog
 from gcs_ptpf.tlog.vehicle import build_clock
 
 MISSION = Geodetic(47.397742, 8.545594, 488.0)  # PX4 SITL's default home
