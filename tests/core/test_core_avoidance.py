@@ -131,8 +131,12 @@ def test_clearance_gradients_match_central_differences(P, Q, P_ob, Q_ob, R) -> N
     m = P_ob.shape[0]
     Q_ob = np.array(Q_ob)[:m]
     rad = np.full(m, R)
-    d = np.linalg.norm(P[:, None] - P_ob[None], axis=2)
+    rel = P[:, None] - P_ob[None]
+    d = np.linalg.norm(rel, axis=2)
     assume(d.min() > 0.3)
+    # max(0, -Q_ib) has a kink at zero closing speed, where no derivative exists
+    closing = np.einsum("nmk,nmk->nm", Q[:, None] - Q_ob[None], rel) / d
+    assume(np.abs(closing).min() > 1e-3)
     _, gP, gQ = clearance_and_gradients(P, Q, P_ob, Q_ob, rad, PARAMS)
     h = 1e-6
     for i in range(n):
