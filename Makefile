@@ -11,7 +11,7 @@ OUT ?= out/demo
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,fast]'
+	$(BIN)/python -m pip install --quiet -e '.[test,fast,distributed]'
 	$(BIN)/python -m gcs_ptpf.core.warmup
 	touch $(STAMP)
 
