@@ -273,7 +273,7 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
             switch=flt.string("switch", "tanh", ("tanh", "sign")),
             width=flt.number("width", 0.01, gt=0),
             estimator_gain=flt.number("estimator_gain", 1.0, gt=0),
-            max_substep=flt.number("max_substep", 0.005, gt=0),
+            max_substep=flt.number("max_substep", 0.02, gt=0),
         )
     except MissionError:
         raise

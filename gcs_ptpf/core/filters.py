@@ -49,7 +49,7 @@ class FilterParams:
     switch: str = "tanh"  # "tanh" or "sign"
     width: float = 0.01  # tanh boundary layer [m/s-ish: s has units of c2 * m]
     estimator_gain: float = 1.0
-    max_substep: float = 0.005  # s; filter sub-step inside one control interval (accuracy)
+    max_substep: float = 0.02  # s; filter sub-step inside one control interval
 
     def __post_init__(self) -> None:
         if not self.c0 >= 1:
@@ -160,8 +160,11 @@ def substep_count(dt: float, params: FilterParams) -> int:
 
 
 def reference_table(reference: Reference, t0: float, dt: float, n: int) -> NDArray[np.float64]:
-    """P_d and dP_d at the ``n`` sub-step starts of ``[t0, t0 + dt)``: shape (n, 2, 3)."""
-    ts = t0 + (dt / n) * np.arange(n)
+    """P_d and dP_d at the ends of the ``n`` sub-steps of ``[t0, t0 + dt]``: shape (n, 2, 3).
+
+    The ends, because the implicit step evaluates the dynamics there: inputs taken at the
+    sub-step's start would lag a moving reference by one sub-step per hop of the graph."""
+    ts = t0 + (dt / n) * np.arange(1, n + 1)
     out = np.empty((n, 2, 3))
     out[:, 0] = reference.position(ts)
     out[:, 1] = reference.velocity(ts)
@@ -207,8 +210,9 @@ def filter_substeps(
     a1 = h * h * c2 + h * c1
     hc2 = h * c2
     for k in range(ref.shape[0]):
-        # Neighbours extrapolated to first order from their messages at the interval start.
-        z1 = D * q1 - n1 - (k * h) * n2 - b * ref[k, 0]
+        # Neighbours extrapolated to first order from their messages at the interval start, to
+        # the sub-step's end (where the implicit step evaluates z).
+        z1 = D * q1 - n1 - ((k + 1) * h) * n2 - b * ref[k, 0]
         z2 = D * q2 - n2 - b * ref[k, 1]
         s = c2 * z1 + c1 * z2
         if use_tanh > 0.5:

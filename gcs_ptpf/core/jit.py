@@ -14,8 +14,10 @@ loops (SIMD transcendental functions) beat numba's element loops. Callers pick w
 
 from __future__ import annotations
 
+import hashlib
 import os
 import types
+from pathlib import Path
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -36,6 +38,26 @@ SMALL_N = int(os.environ.get("GCS_PTPF_JIT_MAX_N", "200"))
 
 _KERNELS: dict[str, Callable[..., Any]] = {}
 _TWINS: dict[str, Callable[..., Any]] = {}
+_PACKAGE = Path(__file__).resolve().parents[1]
+#: every file that defines kernels: a compiled twin embeds the code of the kernels it calls
+KERNEL_FILES = (*sorted((_PACKAGE / "core").glob("*.py")), _PACKAGE / "plant.py",
+                _PACKAGE / "metrics.py", _PACKAGE / "sim" / "engine.py")
+
+
+def cache_dir() -> Path:
+    """Where compiled twins are cached: a folder per content hash of :data:`KERNEL_FILES`.
+
+    numba invalidates a cached function when *its own* file changes, not when a kernel it
+    calls (in another file) does: a twin compiled before an edit would silently keep the old
+    callee. Keying the cache on every kernel file's content makes any edit recompile.
+    """
+    h = hashlib.sha256()
+    for f in KERNEL_FILES:
+        h.update(f.name.encode())
+        h.update(f.read_bytes() if f.exists() else b"")
+    base = os.environ.get("GCS_PTPF_CACHE_DIR")
+    root = Path(base) if base else _PACKAGE / "__pycache__" / "numba"
+    return root / h.hexdigest()[:16]
 
 
 def kernel(fn: F) -> F:
@@ -53,6 +75,8 @@ def fast(fn: F) -> F:
     name = fn.__name__
     twin = _TWINS.get(name)
     if twin is None:
+        if not _TWINS:
+            _numba.config.CACHE_DIR = str(cache_dir())  # type: ignore[union-attr]
         g = dict(fn.__globals__)
         twin_fn = types.FunctionType(fn.__code__, g, name, fn.__defaults__, fn.__closure__)
         twin_fn.__qualname__ = fn.__qualname__

@@ -147,7 +147,7 @@ def _run(
     for k0 in range(0, steps, chunk):
         k1 = min(steps, k0 + chunk)
         ts = hc * np.arange(k0, k1)
-        sub_t = ((ts - hc)[:, None] + hf * np.arange(nf)).ravel()  # sub-steps of [t_(k-1), t_k)
+        sub_t = ((ts - hc)[:, None] + hf * np.arange(1, nf + 1)).ravel()  # sub-step ends in (t_(k-1), t_k]
         ref_tab = np.empty((k1 - k0, nf, 2, 3))
         ref_tab[:, :, 0] = cfg.reference.position(sub_t).reshape(-1, nf, 3)
         ref_tab[:, :, 1] = cfg.reference.velocity(sub_t).reshape(-1, nf, 3)
