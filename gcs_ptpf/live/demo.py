@@ -18,7 +18,7 @@ from gcs_ptpf.mission import Mission, load_mission
 
 #: mission_configs/ next to the package (an editable install or a source checkout)
 MISSIONS = Path(__file__).resolve().parents[2] / "mission_configs"
-DEFAULT_SPEEDUP = 4.0
+DEFAULT_SPEEDUP = 2.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -22,6 +22,8 @@ envelopes).
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import json
 import logging
 import math
@@ -50,6 +52,13 @@ from gcs_ptpf.mission import Mission
 from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
 
 log = logging.getLogger("gcs_ptpf.live")
+
+#: s (wall) between reads of every link whatever the selector says (see LiveRunner.pump)
+SWEEP = 0.05
+#: where in its window [t_k - h/2, t_k + h/4] a tick's last sample should arrive (periods before t_k)
+PHASE_TARGET = 0.125
+#: at most this many periods of grid shift per tick (mission time within 2 % of the clock's rate)
+PHASE_STEP = 0.02
 
 TruthSource = Callable[[], tuple[float, NDArray[np.float64], NDArray[np.float64]]]
 
@@ -109,10 +118,10 @@ class LiveRunner:
         self.stop_reason: str | None = None
         self._stop = self.opt.stop_event or threading.Event()
         self._sel = selectors.DefaultSelector()
-        for link in links:
-            fd = link.fileno()
-            if fd >= 0:
-                self._sel.register(fd, selectors.EVENT_READ, link)
+        self._watched: list[tuple[Any, int]] = [(None, -1)] * len(links)  # (socket object, fd)
+        for i, link in enumerate(links):
+            self._watch(i, link)
+        self._last_sweep = -math.inf
         self.clock: WallClock | VehicleClock = (
             VehicleClock(self.opt.speedup) if self.opt.clock == "vehicle" else WallClock(self.opt.speedup))
         if isinstance(self.clock, VehicleClock):
@@ -128,6 +137,9 @@ class LiveRunner:
         self.frames: VehicleFrames | None = None
         self.law: FormationLaw | None = None
         self._last_hb = -math.inf
+        self._gc_frozen = False
+        self._phase = 0.0  # mission s: the tick grid's offset, locked to the telemetry
+        self._phase_locked = False
         self.tick_times: list[float] = []
         self.latencies: list[float] = []
         self.core_times: list[float] = []
@@ -146,21 +158,55 @@ class LiveRunner:
         self.events.append(e)
         log.info("%s %s", kind, {k: v for k, v in e.items() if k not in ("t_wall", "kind")})
 
+    def _watch(self, i: int, link: VehicleLink) -> None:
+        """(Re-)register link ``i``'s descriptor. pymavlink replaces the socket object of a TCP
+        link that reconnects (or of a tcpin link that accepts) without updating its ``fd``, and
+        the new socket often reuses the old number: compare the socket object itself."""
+        port = getattr(link.conn, "port", None)
+        try:
+            fd = port.fileno() if port is not None and hasattr(port, "fileno") else link.fileno()
+        except (OSError, ValueError):
+            fd = -1
+        old_port, old_fd = self._watched[i]
+        if port is old_port and fd == old_fd:
+            return
+        if old_fd >= 0:
+            with contextlib.suppress(KeyError, ValueError, OSError):
+                self._sel.unregister(old_fd)
+        self._watched[i] = (port, -1)  # the object itself, not its id (ids are reused)
+        if fd >= 0:
+            try:
+                self._sel.register(fd, selectors.EVENT_READ, link)
+                self._watched[i] = (port, fd)
+            except (KeyError, ValueError, OSError):
+                pass
+
     def pump(self, timeout: float) -> None:
-        """Wait up to ``timeout`` wall seconds for input, then read everything available."""
-        if timeout > 0:
-            for key, _ in self._sel.select(timeout):
-                key.data.poll()
-        for link in self.links:
-            link.poll()
+        """Wait up to ``timeout`` wall seconds for input, then read everything available.
+
+        Only the links whose descriptor is readable are read; every SWEEP s all links are (a
+        link without a selectable descriptor, or one that reconnected, is still served). Reading
+        all N links on every call costs N empty recvfrom calls each time, which at N = 50 was
+        most of the loop's time."""
+        for key, _ in self._sel.select(max(timeout, 0.0)):
+            key.data.poll()
         now = time.monotonic()
+        if now - self._last_sweep >= SWEEP:
+            self._last_sweep = now
+            for i, link in enumerate(self.links):
+                link.poll()
+                self._watch(i, link)
         if now - self._last_hb >= 1.0:
             self._last_hb = now
             for link in self.links:
                 link.send_heartbeat()
 
     def stopped(self) -> bool:
-        return self._stop.is_set()
+        if self._stop.is_set():
+            if self.stop_reason is None:  # set from outside (RunOptions.stop_event)
+                self.stop_reason = "stop requested"
+            return True
+        return False
 
     def request_stop(self, reason: str = "stop requested") -> None:
         if self.stop_reason is None:
@@ -289,6 +335,12 @@ class LiveRunner:
                    out.u, obs.at(0.0).position if obs.count else None, out.avoid_active,
                    out.saturated, out.nonfinite, out.raw_norm)
         self.frames.vector_to_local(out.u)  # type: ignore[union-attr]
+        # Everything alive now lives for the whole flight: take it out of the cyclic garbage
+        # collector's reach, or a full collection (20-50 ms over numba's and pymavlink's
+        # objects) stalls the loop for one to several ticks now and then. Undone after the run.
+        gc.collect()
+        gc.freeze()
+        self._gc_frozen = True
 
     def handshake(self) -> None:
         now = time.monotonic()
@@ -348,11 +400,12 @@ class LiveRunner:
                 break
             # Tick at mission time t_k, as soon as every active vehicle's telemetry sample for it
             # has arrived (a sample-synchronous loop: the state is fresh when the command leaves);
-            # at the latest a quarter period after t_k if some vehicle is silent.
-            self._wait_for_tick(t0 + t_k, seen)
+            # at the latest a quarter period after t_k if some vehicle is silent. The tick grid
+            # follows the telemetry's phase (``_phase``, see _lock_phase).
+            self._wait_for_tick(t0 + self._phase + t_k, seen)
             if self.stopped():
                 break
-            now_m = self.clock.now() - t0
+            now_m = self.clock.now() - t0 - self._phase
             late = math.floor((now_m - t_k) / self.h + 1e-9)
             if late >= 1:  # fell behind: skip to the latest tick rather than fly late
                 missed += late
@@ -394,15 +447,65 @@ class LiveRunner:
 
     def _wait_for_tick(self, t_tick: float, seen: list[int]) -> None:
         grace = 0.25 * self.h
+        # First read what arrived while the last tick ran (or while this process was not
+        # scheduled): judging freshness or the deadline before that would fly a late tick on
+        # the stale states with the fresh ones waiting in the sockets.
+        self.pump(0.0)
+        opens = t_tick - 0.5 * self.h
+        skipped = False
         while not self.stopped():
             now = self.clock.now()
             fresh = all(not hl.active or (link.local is not None and link.local.seq > seen[i])
                         for i, (link, hl) in enumerate(zip(self.links, self.health, strict=True)))
-            if (fresh and now >= t_tick - 0.5 * self.h) or now >= t_tick + grace:
+            if fresh and now >= opens:
+                err = self._phase_error(t_tick)
+                if err is not None and err < -0.25 * self.h and self._phase_locked and not skipped:
+                    # Every sample of this tick was in long before its window opened: they were
+                    # meant for the tick before (which flew on its deadline, after a stall).
+                    # Flying them now would lock the loop half a period behind its telemetry;
+                    # wait for the next ones instead (at the latest until the deadline).
+                    self._lock_phase(err)
+                    seen = [link.local.seq if link.local is not None else 0 for link in self.links]
+                    skipped = True
+                    continue
+                self._lock_phase(err)
                 return
-            target = t_tick - 0.5 * self.h if not fresh and now < t_tick - 0.5 * self.h else t_tick + grace
+            if now >= t_tick + grace:
+                return
+            # fresh but early: until the window opens; else until data (select wakes) or the deadline
+            target = opens if fresh else t_tick + grace
             wait = self.clock.wall_at(target) - time.monotonic()
             self.pump(min(max(wait, 0.0), 0.005) if wait > 0 else 0.0005)
+
+    def _phase_error(self, t_tick: float) -> float | None:
+        """When the newest sample of this tick arrived, against when it should (mission s)."""
+        last = max((link.local.received for link, hl in zip(self.links, self.health, strict=True)
+                    if hl.active and link.local is not None), default=None)
+        if last is None:
+            return None
+        arrived = self.clock.now() - (time.monotonic() - last) * self.opt.speedup
+        return arrived - (t_tick - PHASE_TARGET * self.h)
+
+    def _lock_phase(self, err: float | None) -> None:
+        """Move the tick grid towards the telemetry's phase: the last sample of a tick should
+        arrive PHASE_TARGET periods before it, inside its window [t_k - h/2, t_k + h/4].
+
+        The phase of the vehicles' sampling against the ground station's grid is arbitrary (and
+        drifts with their clocks). Unlocked, samples that arrive just before a tick's window
+        opens wait for it, up to half a period, and samples that arrive after its deadline wait
+        for the next tick: measured at 50 Hz, 13 ms of telemetry-to-setpoint latency at p50 in
+        an unlucky phase, < 0.1 ms in a lucky one. The first tick (nothing flown yet) puts the
+        grid on the telemetry's phase; every later fresh tick moves it by a tenth of its phase
+        error, at most PHASE_STEP periods: mission time never runs more than that fraction
+        faster or slower than the clock, and a lone late sample barely moves it."""
+        if err is None:
+            return
+        if not self._phase_locked:
+            self._phase += err
+            self._phase_locked = True
+            return
+        step = PHASE_STEP * self.h
+        self._phase += min(step, max(-step, 0.1 * err))
 
     def _accumulator(self) -> MetricsAccumulator:
         law = self.mission.law
@@ -448,9 +551,11 @@ class LiveRunner:
 
     def _supervise(self, t: float, P: NDArray, age: NDArray, out: LawOutput, timeout: float,
                    lo: NDArray, hi: NDArray) -> None:
-        for i, hl in enumerate(self.health):
-            if not hl.active:
-                continue
+        active = np.fromiter((hl.active for hl in self.health), bool, len(self.health))
+        fence = np.less(P, lo).any(axis=1) | np.greater(P, hi).any(axis=1)
+        suspect = active & ((age > timeout) | fence | out.nonfinite)
+        for i in np.flatnonzero(suspect).tolist():  # the checks, vectorised; the reasons per vehicle
+            hl = self.health[i]
             reason = None
             if age[i] > timeout:
                 reason = f"telemetry lost ({age[i]:.2f} s old > {timeout:g} s)"
@@ -466,13 +571,15 @@ class LiveRunner:
     def _send(self, t: float, out: LawOutput) -> None:
         assert self.frames is not None
         ned = self.frames.vector_to_local(out.u)
+        finite = np.isfinite(ned).all(axis=1).tolist()
+        rows = ned.tolist()  # Python floats, once for all vehicles
         ms = round(t * 1000.0)
         now = time.monotonic()
         for i, link in enumerate(self.links):
             if self.health[i].active:
-                a = ned[i]
-                if np.all(np.isfinite(a)):
-                    link.send_accel_setpoint(ms, (float(a[0]), float(a[1]), float(a[2])))
+                if finite[i]:
+                    ax, ay, az = rows[i]
+                    link.send_accel_setpoint(ms, (ax, ay, az))
             else:
                 self.sessions[i].advance(now, 0.0)  # its hold request, with retries
 
@@ -530,6 +637,9 @@ class LiveRunner:
         finally:
             for sig, h in old.items():
                 signal.signal(sig, h)
+            if self._gc_frozen:
+                gc.unfreeze()
+                self._gc_frozen = False
         land = self.opt.land if self.opt.land is not None else self.mission.flight.end_action == "land"
         self.shutdown(land)
         if missed:

@@ -30,6 +30,8 @@ GCS_COMPONENT = 190
 #: acceleration only; the autopilot keeps its heading (what MAVSDK's set_acceleration_ned sends)
 MASK_ACCEL_ONLY = 0x0C3F  # 3135
 MAV_FRAME_LOCAL_NED = 1
+#: s between reconnection attempts of a TCP link whose peer closed it
+RECONNECT_INTERVAL = 1.0
 
 
 @dataclass
@@ -103,6 +105,7 @@ class VehicleLink:
     _last_seq: int | None = field(init=False, default=None)
     _rate_t0: float = field(init=False, default=0.0)
     _rate_n0: int = field(init=False, default=0)
+    _reconnect_at: float = field(init=False, default=-math.inf)
     rate_hz: float = field(init=False, default=0.0)
     adsb: dict[int, Any] = field(init=False, default_factory=dict)
     on_local: Callable[[VehicleLink, LocalState], None] | None = field(init=False, default=None)
@@ -117,6 +120,13 @@ class VehicleLink:
             raise ConnectionError(f"vehicle {self.index + 1}: cannot open {self.endpoint!r}: {exc}") from exc
         self.conn.mav.robust_parsing = True
         self._rate_t0 = self.clock()
+        if isinstance(self.conn, mavutil.mavtcp):
+            # pymavlink reconnects a TCP link inside recv/write and sleeps reconnect_delay (1 s)
+            # between its retries (6): one dead vehicle stalled every read of it, and with it the
+            # whole loop, for 6 s (measured: 414 of 564 ticks lost, the others unattended). One
+            # immediate attempt, at most every RECONNECT_INTERVAL (see poll).
+            self.conn.retries = 0
+            self.conn.reconnect_delay = 0.0
 
     # --- I/O -----------------------------------------------------------------------------
 
@@ -130,10 +140,21 @@ class VehicleLink:
 
     def poll(self, max_packets: int = 256) -> int:
         """Read and handle everything available now, without blocking; returns messages handled."""
+        if getattr(self.conn, "port", True) is None:  # a TCP link whose peer went away
+            now = self.clock()
+            if now - self._reconnect_at < RECONNECT_INTERVAL:
+                return 0
+            self._reconnect_at = now
         handled = 0
+        server = bool(getattr(self.conn, "udp_server", False))
         for _ in range(max_packets):
+            addr = None
             try:
-                data = self.conn.recv(65535)
+                if server:
+                    # Read the socket ourselves to know who sent each datagram (see _pin).
+                    data, addr = self.conn.port.recvfrom(65535)
+                else:
+                    data = self.conn.recv(65535)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
@@ -145,22 +166,39 @@ class VehicleLink:
             except Exception:  # a parser error must never stop the loop
                 self.counters.bad += 1
                 continue
+            ours = False
             for msg in msgs or ():
                 handled += 1
-                self._handle(msg)
+                ours = self._handle(msg) or ours
+            if addr is not None and ours:
+                self._pin(addr)
         return handled
 
-    def _handle(self, msg: Any) -> None:
+    def _pin(self, addr: tuple[str, int]) -> None:
+        """Send only to the address our vehicle speaks from.
+
+        pymavlink's ``udpin`` link adds every sender to its client list and writes to all of
+        them: a foreign system talking to our port would receive every setpoint and command.
+        The link answers the address that last delivered a message from the expected system.
+        """
+        clients = self.conn.clients
+        if clients != {addr}:
+            clients.clear()
+            clients.add(addr)
+            self.conn.clients_last_alive[addr] = time.time()
+
+    def _handle(self, msg: Any) -> bool:
+        """Handle one message; True if it came from our vehicle's system."""
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self.counters.bad += 1
-            return
+            return False
         if self.recorder is not None:
             self.recorder(bytes(msg.get_msgbuf()))
         src = msg.get_srcSystem()
         if src != self.sysid:
             self.counters.foreign += 1
-            return
+            return False
         self.counters.received += 1
         seq = msg.get_seq()
         if self._last_seq is not None and msg.get_srcComponent() == 1:
@@ -174,7 +212,7 @@ class VehicleLink:
             vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
             if not all(math.isfinite(v) for v in vals):
                 self.counters.bad += 1
-                return
+                return True
             self.counters.local_positions += 1
             self.local = LocalState(int(msg.time_boot_ms), (msg.x, msg.y, msg.z),
                                     (msg.vx, msg.vy, msg.vz), now, self.counters.local_positions)
@@ -185,9 +223,9 @@ class VehicleLink:
                 self.on_local(self, self.local)
         elif mtype == "HEARTBEAT":
             if msg.get_srcComponent() != 1 and self.heartbeat is not None:
-                return  # a camera, gimbal or companion: not the autopilot
+                return True  # a camera, gimbal or companion: not the autopilot
             if msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: another GCS or a companion computer
-                return
+                return True
             self.heartbeat = Heartbeat(now, msg.autopilot, msg.type, msg.base_mode, msg.custom_mode,
                                        msg.system_status)
         elif mtype == "COMMAND_ACK":
@@ -208,6 +246,7 @@ class VehicleLink:
             del self.statustext[:-20]
         elif mtype == "ADSB_VEHICLE":
             self.adsb[msg.ICAO_address] = (now, msg)
+        return True
 
     def _send(self, msg: Any) -> None:
         self.conn.mav.send(msg)
