@@ -97,12 +97,15 @@ class Envelope:
 def ptpf(
     t: ArrayLike, rho0: ArrayLike, rho_inf: ArrayLike, l: ArrayLike, T: ArrayLike
 ) -> NDArray[np.float64]:
-    """PTPF (16). Broadcasts ``t`` (...,) against parameter arrays (P,) to (..., P)."""
+    """PTPF (16). Broadcasts ``t`` (...,) against parameter arrays (P,) to (..., P).
+
+    ``T = 0`` (a constant envelope) gives ``rho_inf`` for every t.
+    """
     ts = np.asarray(t, dtype=float)[..., None]
     r0, ri, ll, TT = (np.asarray(a, dtype=float) for a in (rho0, rho_inf, l, T))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        shrink = (TT - ts) / TT * (r0 - ri) * np.exp(-ll * ts)
-    return np.where(ts < TT, shrink, 0.0) + ri
+    # (T - t)/T for t < T, 0 after; no division by zero, no warning context (this runs per tick)
+    frac = np.maximum(TT - ts, 0.0) / np.where(TT > 0, TT, 1.0)
+    return frac * (r0 - ri) * np.exp(-ll * ts) + ri
 
 
 def ptpf_derivative(
@@ -111,8 +114,8 @@ def ptpf_derivative(
     """Time derivative of (16): ``-(rho0 - rinf)/T * exp(-l t) * (1 + l (T - t))`` for t < T."""
     ts = np.asarray(t, dtype=float)[..., None]
     r0, ri, ll, TT = (np.asarray(a, dtype=float) for a in (rho0, rho_inf, l, T))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = -(r0 - ri) / TT * np.exp(-ll * ts) * (1.0 + ll * (TT - ts))
+    safe_T = np.where(TT > 0, TT, 1.0)
+    d = -(r0 - ri) / safe_T * np.exp(-ll * ts) * (1.0 + ll * (TT - ts))
     return np.where(ts < TT, d, 0.0)
 
 

@@ -174,12 +174,9 @@ def reference_table(reference: Reference, t0: float, dt: float, n: int) -> NDArr
 @kernel
 def neighbour_sums(F: NDArray, idx: NDArray, w: NDArray) -> NDArray:
     """``sum_j a_ij F[:, j]`` for every agent from the padded in-neighbour table: (4, N, 3)."""
-    out = np.zeros_like(F)
-    for c in range(idx.shape[1]):
-        wc = w[:, c : c + 1]
-        cols = idx[:, c]
-        for r in range(F.shape[0]):
-            out[r] += wc * F[r][cols]
+    out = w[:, 0:1] * F[:, idx[:, 0]]  # one gather of all four rows per neighbour slot
+    for c in range(1, idx.shape[1]):
+        out = out + w[:, c : c + 1] * F[:, idx[:, c]]
     return out
 
 
