@@ -26,7 +26,10 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/run_all.py
+	$(BIN)/python benchmarks/bench_core.py
+	$(BIN)/python benchmarks/bench_tlog.py
+	$(BIN)/python benchmarks/bench_mock.py --quick
+	$(BIN)/python benchmarks/bench_live.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .ruff_cache
