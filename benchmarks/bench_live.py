@@ -48,7 +48,6 @@ import ast
 import cProfile
 import datetime
 import io
-import os
 import platform
 import pstats
 import subprocess
@@ -59,6 +58,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from machine import machine  # benchmarks/machine.py (scripts run from this folder)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -313,18 +313,6 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
         pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(25)
         stats["profile"] = s.getvalue()
     return stats
-
-
-def machine() -> str:
-    model = platform.processor() or "?"
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                model = line.split(":", 1)[1].strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return f"{model}, {os.cpu_count()} cores"
 
 
 def table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:

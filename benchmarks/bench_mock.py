@@ -26,16 +26,15 @@ import contextlib
 import datetime
 import math
 import multiprocessing as mp
-import os
-import platform
 import resource
 import selectors
 import socket
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from machine import machine  # benchmarks/machine.py (scripts run from this folder)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -247,18 +246,6 @@ def run_one(n: int, cfg: Config, warmup: float, window: float) -> dict:
     r["ok"] = (r["slips"] == 0 and r["p99_lag"] < P99_LAG_OK and r["lpn_frac"] >= 0.99
                and r["sp_frac"] >= 0.97 and r["armed"] == n and r["offboard"] == n)
     return r
-
-
-def machine() -> str:
-    model = platform.processor() or ""
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=5).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                model = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
 
 
 def main(argv: list[str] | None = None) -> int:

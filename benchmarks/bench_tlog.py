@@ -18,32 +18,19 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from machine import machine  # benchmarks/machine.py (scripts run from this folder)
 
 from gcs_ptpf.tlog import read_tlog
 from gcs_ptpf.tlog.synth import synthesise_swarm_log
 
 REAL_LOG = Path(__file__).parents[1] / "tests" / "data" / "real_arducopter_flight.tlog"
-
-
-def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name:"):
-                model = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores"
 
 
 def time_ours(path: Path, repeat: int) -> tuple[int, float]:
