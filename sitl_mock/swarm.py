@@ -648,20 +648,28 @@ class MockSwarm:
 
     # --- sending and receiving ----------------------------------------------------------------
 
-    def _send(self, i: int, buf: bytes) -> None:
+    def _fate(self, i: int, way: str) -> float | None:
+        """What the link faults do to one packet going ``way`` ("tx"/"rx") on vehicle ``i``'s
+        link: None = dropped (and counted), 0 = now, > 0 = delayed by that many seconds."""
         f = self.faults[i]
         c = self.counters[i]
         if f.silenced or f.killed:
-            c.tx_dropped_silenced += 1
-            return
+            setattr(c, f"{way}_dropped_silenced", getattr(c, f"{way}_dropped_silenced") + 1)
+            return None
         if f.loss > 0.0 or f.delays:
             d = self.injector.fate(f)
             if d is None:
-                c.tx_dropped_loss += 1
-                return
-            if d > 0.0:
-                self.delayed.push(self.t + d, ("tx", i, buf))
-                return
+                setattr(c, f"{way}_dropped_loss", getattr(c, f"{way}_dropped_loss") + 1)
+            return d
+        return 0.0
+
+    def _send(self, i: int, buf: bytes) -> None:
+        d = self._fate(i, "tx")
+        if d is None:
+            return
+        if d > 0.0:
+            self.delayed.push(self.t + d, ("tx", i, buf))
+            return
         self._transmit(i, buf)
 
     def _transmit(self, i: int, buf: bytes) -> None:
@@ -695,20 +703,13 @@ class MockSwarm:
         u = self.udp[i]
         if u is None:
             return
-        f = self.faults[i]
-        c = self.counters[i]
         for data, addr in u.recv():
-            if f.silenced or f.killed:
-                c.rx_dropped_silenced += 1
+            d = self._fate(i, "rx")
+            if d is None:
                 continue
-            if f.loss > 0.0 or f.delays:
-                d = self.injector.fate(f)
-                if d is None:
-                    c.rx_dropped_loss += 1
-                    continue
-                if d > 0.0:
-                    self.delayed.push(self.t + d, ("rx", i, data, addr))
-                    continue
+            if d > 0.0:
+                self.delayed.push(self.t + d, ("rx", i, data, addr))
+                continue
             self._deliver(i, data, addr)
 
     def _deliver(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
@@ -750,14 +751,12 @@ class MockSwarm:
             c.rx_dropped_silenced += 1
             return
         for msg in ep.parse(client.parser, data):
-            if f.loss > 0.0 or f.delays:
-                d = self.injector.fate(f)
-                if d is None:
-                    c.rx_dropped_loss += 1
-                    continue
-                if d > 0.0:
-                    self.delayed.push(self.t + d, ("rxmsg", i, msg))
-                    continue
+            d = self._fate(i, "rx")
+            if d is None:
+                continue
+            if d > 0.0:
+                self.delayed.push(self.t + d, ("rxmsg", i, msg))
+                continue
             ep.dispatch(msg, self.t)
         ep.flush_events(self.t)
 

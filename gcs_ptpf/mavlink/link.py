@@ -78,6 +78,7 @@ class LinkCounters:
     foreign: int = 0
     seq_gaps: int = 0
     local_positions: int = 0
+    send_errors: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -249,7 +250,11 @@ class VehicleLink:
         return True
 
     def _send(self, msg: Any) -> None:
-        self.conn.mav.send(msg)
+        try:
+            self.conn.mav.send(msg)
+        except OSError:  # a dead TCP peer or serial port: the watchdog reports the vehicle lost
+            self.counters.send_errors += 1
+            return
         self.counters.sent += 1
         if self.recorder is not None:
             self.recorder(bytes(msg.get_msgbuf()))
