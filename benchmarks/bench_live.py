@@ -219,19 +219,17 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
             self.flying = True
             self.decode_acc = 0.0
 
-        def states(self) -> Any:
+        def _dispatch(self, *a: Any, **k: Any) -> Any:
             if self.flying:  # a tick starts: what was decoded since the last one
                 self.tick_start.append(time.monotonic())
                 self.decode.append(self.decode_acc)
                 self.decode_acc = 0.0
-                rec = [link.local.received for link in self.links if link.local]
-                self.oldest.append(min(rec))
-                self.newest.append(max(rec))
-            return super().states()
-
-        def _send(self, t: float, out: Any) -> None:
-            super()._send(t, out)
-            self.tick_end.append(time.monotonic())
+            res = super()._dispatch(*a, **k)
+            rec = [link.local.received for link in self.links if link.local]
+            self.oldest.append(min(rec))
+            self.newest.append(max(rec))
+            self.tick_end.append(time.monotonic())  # the tick's last setpoint is out
+            return res
 
         def _record(self, rec: Any, t: float, P: Any, Q: Any, out: Any, P_d: Any, obs: Any) -> None:
             super()._record(rec, t, P, Q, out, P_d, obs)

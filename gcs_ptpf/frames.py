@@ -188,6 +188,21 @@ class VehicleFrames:
         offs = np.asarray(offsets_enu, dtype=float).reshape(-1, 3)
         return cls(np.broadcast_to(np.eye(3), (offs.shape[0], 3, 3)).copy(), offs)
 
+    def rows_to_mission(self, rows: NDArray[np.int64], ned_p: NDArray[np.float64],
+                        ned_v: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Positions and velocities (k, 3) of the vehicles ``rows`` from local NED to mission ENU."""
+        R = self._to_mission[rows]
+        return (np.einsum("nij,nj->ni", R, ned_p) + self.offsets[rows],
+                np.einsum("nij,nj->ni", R, ned_v))
+
+    def rows_vector_to_local(self, rows: NDArray[np.int64], enu: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Mission-frame vectors (k, 3) of the vehicles ``rows`` to their local NED."""
+        return np.einsum("nij,nj->ni", self._to_local[rows], enu)
+
+    def subset_rows(self, rows: NDArray[np.int64]) -> VehicleFrames:
+        """The frames of the vehicles ``rows``, as a set of ``len(rows)``."""
+        return VehicleFrames(self.rotations[rows], self.offsets[rows])
+
     def subset(self, index: int) -> VehicleFrames:
         """The frame of one vehicle as a one-vehicle set."""
         return VehicleFrames(

@@ -28,8 +28,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs_ptpf.core.controller import ControlTerms
 from gcs_ptpf.core.envelope import Envelope
-from gcs_ptpf.core.law import FormationLaw
+from gcs_ptpf.core.law import FormationLaw, LawOutput
 from gcs_ptpf.errors import LogFormatError, MissionError
 from gcs_ptpf.frames import Geodetic, VehicleFrames
 from gcs_ptpf.metrics import MetricsAccumulator
@@ -118,13 +119,50 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
     recorded: list[NDArray] = []
     ticks: list[float] = []
     current_ms: int | None = None
-    cmd_ned: NDArray | None = None
-    sent_row: NDArray | None = None
+    tick: dict[str, Any] = {}
+    m_obs = mission.obstacles.count
+
+    def state_of(rows: NDArray[np.int64]) -> tuple[NDArray, NDArray]:
+        assert frames is not None
+        return frames.rows_to_mission(rows, ned[rows, :3], ned[rows, 3:])
+
+    def answer(rows: NDArray[np.int64]) -> None:
+        """What the live loop computed for these vehicles, from their latest states."""
+        assert frames is not None
+        t, obs = tick["t"], tick["obs"]
+        Pr, Qr = state_of(rows)
+        o = law.command_rows(t, rows, Pr, Qr, obs)
+        tick["P"][rows], tick["Q"][rows], tick["u"][rows], tick["u_av"][rows] = Pr, Qr, o.u, o.u_avoid
+        tick["terms"][:, rows] = o.terms.data
+        tick["act"][rows], tick["nonf"][rows] = o.avoid_active, o.nonfinite
+        tick["sat"][rows], tick["norm"][rows] = o.saturated, o.raw_norm
+        tick["rho"] = (o.rho1, o.rho2)
+        tick["cmd"][rows] = frames.rows_vector_to_local(rows, o.u)
+        tick["done"][rows] = True
 
     def finish_tick() -> None:
-        if cmd_ned is not None and sent_row is not None:
-            replayed.append(cmd_ned)
-            recorded.append(sent_row)
+        if not tick:
+            return
+        rest = np.flatnonzero(~tick["done"])
+        if rest.size:  # vehicles out of the loop: recorded, not sent
+            answer(rest)
+        replayed.append(tick["cmd"])
+        recorded.append(tick["sent"])
+        t, obs = tick["t"], tick["obs"]
+        st = law.state
+        assert st is not None
+        out = LawOutput(t, tick["u"], ControlTerms(tick["terms"]), *tick["rho"], st.data[0].copy(),
+                        st.data[1].copy(), tick["u_av"], tick["act"], tick["nonf"], tick["sat"],
+                        tick["norm"])
+        P_d = mission.reference.position(t)
+        o = obs.position if obs is not None else None
+        P, Q = tick["P"], tick["Q"]
+        acc.update(t, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u, o,
+                   out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+        rec.append(t, P=P, Q=Q, u=out.u, q1=out.q1, v=out.terms.v, xi1=out.terms.xi1,
+                   xi2=out.terms.xi2, u_avoid=out.u_avoid, rho1=out.rho1, rho2=out.rho2,
+                   P_d=P_d, obstacles=o if o is not None else np.zeros((0, 3)),
+                   avoid_active=out.avoid_active)
 
     for _record, kind, row in events:
         if kind == 0:
@@ -138,32 +176,30 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
                     origins[i] = Geodetic.from_mavlink(int(og["latitude"][row]), int(og["longitude"][row]),
                                                        int(og["altitude"][row]))
         else:
+            i = index.get(int(sp["target_system"][row]))
+            if i is None:
+                continue
             ms = int(sp_ms[row])
-            if ms != current_ms:
+            if ms != current_ms:  # a new tick: close the last, advance the filters once
                 finish_tick()
                 current_ms = ms
                 if frames is None:
                     frames = _frames_from(mission, origins)
-                k = round(ms * 1e-3 / h)
-                t = k * h
-                P = frames.position_to_mission(ned[:, :3])
-                Q = frames.vector_to_mission(ned[:, 3:])
-                obs = mission.obstacles.at(t) if mission.obstacles.count else None
-                out = law.step(t, P, Q, obs)
-                cmd_ned = frames.vector_to_local(out.u)
-                sent_row = np.full((n, 3), np.nan)
+                t = round(ms * 1e-3 / h) * h
+                law.advance(t)
                 ticks.append(t)
-                P_d = mission.reference.position(t)
-                o = obs.position if obs is not None else None
-                acc.update(t, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u, o,
-                           out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
-                rec.append(t, P=P, Q=Q, u=out.u, q1=out.q1, v=out.terms.v, xi1=out.terms.xi1,
-                           xi2=out.terms.xi2, u_avoid=out.u_avoid, rho1=out.rho1, rho2=out.rho2,
-                           P_d=P_d, obstacles=o if o is not None else np.zeros((0, 3)),
-                           avoid_active=out.avoid_active)
-            i = index.get(int(sp["target_system"][row]))
-            if i is not None and sent_row is not None:
-                sent_row[i] = sp_acc[row]
+                tick = {
+                    "t": t, "obs": mission.obstacles.at(t) if m_obs else None,
+                    "P": np.zeros((n, 3)), "Q": np.zeros((n, 3)), "u": np.zeros((n, 3)),
+                    "u_av": np.zeros((n, 3)), "terms": np.zeros((7, n, 3)),
+                    "act": np.zeros((n, m_obs), dtype=bool), "nonf": np.zeros(n, dtype=bool),
+                    "sat": np.zeros(n, dtype=bool), "norm": np.zeros(n), "rho": None,
+                    "cmd": np.full((n, 3), np.nan), "sent": np.full((n, 3), np.nan),
+                    "done": np.zeros(n, dtype=bool),
+                }
+            if not tick["done"][i]:
+                answer(np.array([i]))
+            tick["sent"][i] = sp_acc[row]
     finish_tick()
     if not ticks:
         raise LogFormatError(f"{log.name}: no setpoints from system {gcs} after the mission start: "

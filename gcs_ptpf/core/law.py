@@ -211,6 +211,7 @@ class FormationLaw:
         self.t_filter = 0.0
         self._no_obstacles = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
         self._no_ref = np.zeros((0, 2, 3))
+        self._rho_at: tuple[float, NDArray, NDArray] | None = None
 
     def start(self, t0: float = 0.0) -> None:
         self.state = FilterState.initial(
@@ -264,6 +265,51 @@ class FormationLaw:
             self.t_filter = t
         return LawOutput(t, u, ControlTerms(terms), rho1, rho2, F[0].copy(), F[1].copy(), u_av,
                          active, nonf, sat, norm)
+
+    # --- the same step in two parts, for a loop that answers each vehicle as its sample arrives
+
+    def advance(self, t: float) -> None:
+        """Bring the filters (12)-(14') to ``t``: the part of :meth:`step` that needs no vehicle
+        state. Then :meth:`command_rows` for the vehicles, in any order and grouping."""
+        if self.state is None:
+            self.start(t)
+        assert self.state is not None
+        dt = t - self.t_filter
+        if dt <= 0:
+            return
+        cfg, a = self.config, self.arrays
+        n = substep_count(dt, cfg.filter)
+        F = self.state.data
+        nb = choose(neighbour_sums, F.shape[1])(F, a.idx, a.w)
+        ref = reference_table(cfg.reference, self.t_filter, dt, n)
+        choose(filter_substeps, F.shape[1])(F, nb, a.D, a.b, ref, a.Fb, a.fc, dt / n)
+        self.t_filter = t
+
+    def command_rows(
+        self, t: float, rows: NDArray[np.int64], P: NDArray[np.float64], Q: NDArray[np.float64],
+        obstacles: Obstacles | None = None,
+    ) -> LawOutput:
+        """(15)-(19) for the vehicles ``rows`` only, on their states (len(rows), 3), with the
+        filters as they are (see :meth:`advance`). Each row's command depends only on its own
+        state, so any grouping of the vehicles gives the same numbers as one :meth:`step`."""
+        assert self.state is not None
+        cfg, a = self.config, self.arrays
+        F = self.state.data
+        k = rows.shape[0]
+        if self._rho_at is None or self._rho_at[0] != t:  # once per tick, not per group
+            self._rho_at = (t, cfg.position_envelope.rho(t), cfg.velocity_envelope.rho(t))
+        rho1, rho2 = self._rho_at[1], self._rho_at[2]
+        obs = (obstacles.position, obstacles.velocity, obstacles.radius) if obstacles else self._no_obstacles
+        terms = np.empty((7, k, 3))
+        u_av = np.empty((k, 3))
+        q1 = F[0][rows]
+        q2 = F[1][rows]
+        u, norm, sat, nonf, active = choose(command_kernel, k)(
+            np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float), q1, q2,
+            a.delta[rows], a.gamma[rows], rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward, a.a_max,
+            a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av,
+        )
+        return LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
 
 
 class AgentLaw:

@@ -9,9 +9,10 @@ One thread, one ``selectors`` loop over every vehicle's link. Phases:
    ``|e(0)| < rho0`` per vehicle and axis (refuse, or widen rho0 if told to);
 3. **handshake** per vehicle (:mod:`gcs_ptpf.live.session`): PX4 stream, arm, OFFBOARD;
    ArduPilot GUIDED, arm, take-off;
-4. **mission**: at every tick of mission time, the latest state of each vehicle -> the control
-   core (:class:`~gcs_ptpf.core.law.FormationLaw`, the simulator's law) -> one setpoint per vehicle;
-   supervision (telemetry timeout, geofence, non-finite commands) puts a vehicle on hold;
+4. **mission**: at every tick of mission time the filters advance once, and each vehicle is
+   answered (one setpoint) as soon as its sample of the tick arrives, from its own state, by the
+   control core (:class:`~gcs_ptpf.core.law.FormationLaw`, the simulator's law); supervision
+   (telemetry timeout, geofence, non-finite commands) puts a vehicle on hold;
 5. **stop**: at the mission's end, on Ctrl-C or SIGTERM: every vehicle to Hold (PX4) or
    BRAKE then LOITER (ArduPilot), and optionally land.
 
@@ -39,6 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs_ptpf.core.controller import ControlTerms
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.law import FormationLaw, LawOutput, Obstacles
 from gcs_ptpf.errors import StartupError
@@ -55,8 +57,8 @@ log = logging.getLogger("gcs_ptpf.live")
 
 #: s (wall) between reads of every link whatever the selector says (see LiveRunner.pump)
 SWEEP = 0.05
-#: where in its window [t_k - h/2, t_k + h/4] a tick's last sample should arrive (periods before t_k)
-PHASE_TARGET = 0.125
+#: where in a tick's interval (close - h, close] its samples should arrive (periods before close)
+PHASE_TARGET = 0.5
 #: at most this many periods of grid shift per tick (mission time within 2 % of the clock's rate)
 PHASE_STEP = 0.02
 
@@ -281,25 +283,29 @@ class LiveRunner:
             self.event("frame", i + 1, origin_enu=[round(float(x), 3) for x in o])
         return frames
 
-    def states(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """Latest mission-frame positions, velocities (N, 3) and telemetry ages (N,) [mission s]."""
-        n = len(self.links)
-        ned_p = np.zeros((n, 3))
-        ned_v = np.zeros((n, 3))
-        age = np.full(n, math.inf)
+    def states(self, rows: NDArray[np.int64] | None = None
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Latest mission-frame positions, velocities (k, 3) and telemetry ages (k,) [mission s]
+        of the vehicles ``rows`` (all by default)."""
+        idx = np.arange(len(self.links)) if rows is None else rows
+        k = idx.shape[0]
+        ned_p = np.zeros((k, 3))
+        ned_v = np.zeros((k, 3))
+        age = np.full(k, math.inf)
         now = time.monotonic()
         shared = isinstance(self.clock, VehicleClock)
         t_now = self.clock.now() if shared else 0.0
-        for i, link in enumerate(self.links):
-            s = link.local
+        for r, i in enumerate(idx.tolist()):
+            s = self.links[i].local
             if s is not None:
-                ned_p[i] = s.position
-                ned_v[i] = s.velocity
+                ned_p[r] = s.position
+                ned_v[r] = s.velocity
                 # Mock swarms share one simulated clock: judge age on it (a slow mock is not a
                 # lost one). Real vehicles boot at different times: judge by receive time.
-                age[i] = (t_now - s.time_boot_ms * 1e-3) if shared else (now - s.received) * self.opt.speedup
+                age[r] = (t_now - s.time_boot_ms * 1e-3) if shared else (now - s.received) * self.opt.speedup
         assert self.frames is not None
-        return self.frames.position_to_mission(ned_p), self.frames.vector_to_mission(ned_v), age
+        P, Q = self.frames.rows_to_mission(idx, ned_p, ned_v)
+        return P, Q, age
 
     def check_initial(self) -> None:
         """|e1(0)| < rho0 per vehicle and axis, with the filters' initial state (Theorem 2)."""
@@ -330,6 +336,8 @@ class LiveRunner:
         obs = self.mission.obstacles
         for t in (0.0, self.h):
             out = law.step(t, P, Q, obs.at(t) if obs.count else None)
+        law.advance(2 * self.h)
+        law.command_rows(2 * self.h, np.arange(1), P[:1], Q[:1], obs.at(0.0) if obs.count else None)
         acc = self._accumulator()
         acc.update(0.0, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, self.mission.reference.position(0.0),
                    out.u, obs.at(0.0).position if obs.count else None, out.avoid_active,
@@ -398,36 +406,26 @@ class LiveRunner:
             if t_k > duration + 1e-9:
                 self.request_stop("mission complete")
                 break
-            # Tick at mission time t_k, as soon as every active vehicle's telemetry sample for it
-            # has arrived (a sample-synchronous loop: the state is fresh when the command leaves);
-            # at the latest a quarter period after t_k if some vehicle is silent. The tick grid
-            # follows the telemetry's phase (``_phase``, see _lock_phase).
-            self._wait_for_tick(t0 + self._phase + t_k, seen)
-            if self.stopped():
-                break
-            now_m = self.clock.now() - t0 - self._phase
-            late = math.floor((now_m - t_k) / self.h + 1e-9)
-            if late >= 1:  # fell behind: skip to the latest tick rather than fly late
+            # Tick t_k answers the samples that arrive in (close - h, close], close = t_k plus the
+            # grid's phase (``_phase``, locked to the telemetry, see _lock_phase): each vehicle at
+            # once, as its sample comes in; at ``close`` the silent ones on their last state.
+            close = t0 + self._phase + t_k
+            now_m = self.clock.now()
+            late = math.floor((now_m - close) / self.h + 1e-9)
+            if late >= 1:  # fell behind (a stall): skip to the current tick rather than fly late
                 missed += late
                 k += late
                 t_k = k * self.h
+                close = t0 + self._phase + t_k
                 if t_k > duration + 1e-9:
                     self.request_stop("mission complete")
                     break
-            seen = [link.local.seq if link.local is not None else 0 for link in self.links]
-            tick_wall0 = time.perf_counter()
-            P, Q, age = self.states()
+            out, P, Q, seen, arrivals = self._dispatch(law, t_k, close, seen, obstacles, timeout,
+                                                       fence_lo, fence_hi)
+            if self.stopped() and not arrivals:
+                break
+            self._lock_phase(self._phase_error(close, arrivals))
             obs = obstacles.at(t_k) if obstacles.count else None
-            obs = self._with_adsb(obs, t_k)
-            c0 = time.perf_counter()
-            out = law.step(t_k, P, Q, obs)
-            self.core_times.append(time.perf_counter() - c0)
-            self._supervise(t_k, P, age, out, timeout, fence_lo, fence_hi)
-            self._send(t_k, out)
-            self.tick_times.append(time.perf_counter() - tick_wall0)
-            for link in self.links:
-                if link.local is not None:
-                    self.latencies.append(time.monotonic() - link.local.received)
             P_d = m.reference.position(t_k)
             o_pos = obs.position if obs is not None else None
             acc.update(t_k, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u, o_pos,
@@ -445,59 +443,128 @@ class LiveRunner:
             k += 1
         return acc, acc_truth, rec, rec_truth, ticks, missed
 
-    def _wait_for_tick(self, t_tick: float, seen: list[int]) -> None:
-        grace = 0.25 * self.h
-        # First read what arrived while the last tick ran (or while this process was not
-        # scheduled): judging freshness or the deadline before that would fly a late tick on
-        # the stale states with the fresh ones waiting in the sockets.
-        self.pump(0.0)
-        opens = t_tick - 0.5 * self.h
-        skipped = False
-        while not self.stopped():
-            now = self.clock.now()
-            fresh = all(not hl.active or (link.local is not None and link.local.seq > seen[i])
-                        for i, (link, hl) in enumerate(zip(self.links, self.health, strict=True)))
-            if fresh and now >= opens:
-                err = self._phase_error(t_tick)
-                if err is not None and err < -0.25 * self.h and self._phase_locked and not skipped:
-                    # Every sample of this tick was in long before its window opened: they were
-                    # meant for the tick before (which flew on its deadline, after a stall).
-                    # Flying them now would lock the loop half a period behind its telemetry;
-                    # wait for the next ones instead (at the latest until the deadline).
-                    self._lock_phase(err)
-                    seen = [link.local.seq if link.local is not None else 0 for link in self.links]
-                    skipped = True
-                    continue
-                self._lock_phase(err)
-                return
-            if now >= t_tick + grace:
-                return
-            # fresh but early: until the window opens; else until data (select wakes) or the deadline
-            target = opens if fresh else t_tick + grace
-            wait = self.clock.wall_at(target) - time.monotonic()
-            self.pump(min(max(wait, 0.0), 0.005) if wait > 0 else 0.0005)
+    def _fresh(self, seen: list[int]) -> NDArray[np.bool_]:
+        """Per vehicle: active and a sample newer than the previous tick's."""
+        return np.array([hl.active and link.local is not None and link.local.seq > seen[i]
+                         for i, (link, hl) in enumerate(zip(self.links, self.health, strict=True))])
 
-    def _phase_error(self, t_tick: float) -> float | None:
-        """When the newest sample of this tick arrived, against when it should (mission s)."""
-        last = max((link.local.received for link, hl in zip(self.links, self.health, strict=True)
-                    if hl.active and link.local is not None), default=None)
-        if last is None:
+    def _dispatch(self, law: FormationLaw, t_k: float, close: float, seen: list[int],
+                  obstacles: Any, timeout: float, lo: NDArray, hi: NDArray
+                  ) -> tuple[LawOutput, NDArray[np.float64], NDArray[np.float64], list[int], list[float]]:
+        """Answer every vehicle for tick ``t_k``, each as soon as its fresh sample is in.
+
+        The filters need no vehicle state: they advance once, at the tick's first answer. Each
+        vehicle's command depends on its own state only (:meth:`FormationLaw.command_rows`), so
+        a vehicle is answered the moment its sample arrives (those that arrive together,
+        together): the telemetry-to-setpoint latency is the loop's own work, whatever the
+        vehicles' sampling phases. At ``close`` (mission clock) the vehicles still unanswered
+        are answered on their last states. Returns the tick's whole output and the states used
+        (N, 3), for the metrics and the record, the sequence number of each vehicle's sample
+        used (a sample that arrives after its vehicle was answered is for the next tick), and
+        the arrival times of the fresh samples (for the phase lock).
+        """
+        n = len(self.links)
+        self.pump(0.0)  # what arrived while the last tick closed
+        c0 = time.perf_counter()
+        law.advance(t_k)
+        core = time.perf_counter() - c0
+        busy = core
+        arrivals: list[float] = []
+        obs = obstacles.at(t_k) if obstacles.count else None
+        obs = self._with_adsb(obs, t_k)
+        m = 0 if obs is None else obs.count
+        P = np.zeros((n, 3))
+        Q = np.zeros((n, 3))
+        u = np.zeros((n, 3))
+        terms = np.zeros((7, n, 3))
+        u_av = np.zeros((n, 3))
+        act = np.zeros((n, m), dtype=bool)
+        nonf = np.zeros(n, dtype=bool)
+        sat = np.zeros(n, dtype=bool)
+        norm = np.zeros(n)
+        q1 = law.state.data[0].copy()  # type: ignore[union-attr]
+        q2 = law.state.data[1].copy()  # type: ignore[union-attr]
+        rho1 = rho2 = None
+        served = np.zeros(n, dtype=bool)
+        used = list(seen)
+        deadline = close
+        while True:
+            due = self.clock.now() >= deadline or self.stopped()
+            active = np.array([hl.active for hl in self.health])
+            todo = (active & ~served) if due else (self._fresh(seen) & ~served)
+            if todo.any():
+                w0 = time.perf_counter()
+                rows = np.flatnonzero(todo)
+                received = [self.links[i].local.received if self.links[i].local is not None else None
+                            for i in rows.tolist()]
+                for i in rows.tolist():
+                    loc = self.links[i].local
+                    if loc is not None and loc.seq > seen[i]:
+                        arrivals.append(loc.received)
+                    used[i] = loc.seq if loc is not None else 0
+                Pr, Qr, age = self.states(rows)
+                c1 = time.perf_counter()
+                o = law.command_rows(t_k, rows, Pr, Qr, obs)
+                core += time.perf_counter() - c1
+                P[rows], Q[rows], u[rows], u_av[rows] = Pr, Qr, o.u, o.u_avoid
+                terms[:, rows] = o.terms.data
+                act[rows], nonf[rows] = o.avoid_active, o.nonfinite
+                sat[rows], norm[rows] = o.saturated, o.raw_norm
+                rho1, rho2 = o.rho1, o.rho2
+                self._supervise(t_k, rows, Pr, age, o.nonfinite, timeout, lo, hi)
+                self._send(t_k, rows, o.u)
+                sent = time.monotonic()
+                for i, r in zip(rows.tolist(), received, strict=True):
+                    if r is not None and self.health[i].active:
+                        self.latencies.append(sent - r)  # this sample's arrival -> its setpoint
+                served[rows] = True
+                busy += time.perf_counter() - w0
+            if due or not (active & ~served).any():
+                break
+            wait = self.clock.wall_at(deadline) - time.monotonic()
+            self.pump(min(max(wait, 0.0), 0.005))
+        # Vehicles out of the loop: their commands for the record only (not sent); their stop
+        # requests, with retries.
+        rest = np.flatnonzero(~served)
+        if rest.size:
+            Pr, Qr, _age = self.states(rest)
+            o = law.command_rows(t_k, rest, Pr, Qr, obs)
+            P[rest], Q[rest], u[rest], u_av[rest] = Pr, Qr, o.u, o.u_avoid
+            terms[:, rest] = o.terms.data
+            act[rest], nonf[rest] = o.avoid_active, o.nonfinite
+            sat[rest], norm[rest] = o.saturated, o.raw_norm
+            rho1, rho2 = o.rho1, o.rho2
+        now = time.monotonic()
+        for i, hl in enumerate(self.health):
+            if not hl.active:
+                self.sessions[i].advance(now, 0.0)
+        self.core_times.append(core)
+        self.tick_times.append(busy)
+        assert rho1 is not None and rho2 is not None
+        out = LawOutput(t_k, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, act, nonf, sat, norm)
+        return out, P, Q, used, arrivals
+
+    def _phase_error(self, close: float, arrivals: list[float]) -> float | None:
+        """Where this tick's samples arrived (their median), against the middle of its interval
+        ``(close - h, close]`` (mission s): the grid should put the boundaries between ticks
+        as far as possible from the samples, so that jitter never splits one tick's samples."""
+        if not arrivals:
             return None
-        arrived = self.clock.now() - (time.monotonic() - last) * self.opt.speedup
-        return arrived - (t_tick - PHASE_TARGET * self.h)
+        now_w = time.monotonic()
+        arrived = self.clock.now() - (now_w - float(np.median(arrivals))) * self.opt.speedup
+        return arrived - (close - PHASE_TARGET * self.h)
 
     def _lock_phase(self, err: float | None) -> None:
-        """Move the tick grid towards the telemetry's phase: the last sample of a tick should
-        arrive PHASE_TARGET periods before it, inside its window [t_k - h/2, t_k + h/4].
+        """Move the tick grid towards the telemetry's phase: a tick's samples should arrive in the
+        middle of its interval, PHASE_TARGET periods before it closes.
 
         The phase of the vehicles' sampling against the ground station's grid is arbitrary (and
-        drifts with their clocks). Unlocked, samples that arrive just before a tick's window
-        opens wait for it, up to half a period, and samples that arrive after its deadline wait
-        for the next tick: measured at 50 Hz, 13 ms of telemetry-to-setpoint latency at p50 in
-        an unlucky phase, < 0.1 ms in a lucky one. The first tick (nothing flown yet) puts the
-        grid on the telemetry's phase; every later fresh tick moves it by a tenth of its phase
-        error, at most PHASE_STEP periods: mission time never runs more than that fraction
-        faster or slower than the clock, and a lone late sample barely moves it."""
+        drifts with their clocks). With a boundary between two ticks right where the samples
+        arrive, jitter would send some of a tick's samples to the next tick (their vehicles are
+        then answered on the previous sample at the close). The first tick puts the grid on the
+        telemetry's phase; every later tick moves it by a tenth of its phase error, at most
+        PHASE_STEP periods: mission time never runs more than that fraction faster or slower
+        than the clock, and a lone late sample barely moves it."""
         if err is None:
             return
         if not self._phase_locked:
@@ -549,39 +616,37 @@ class LiveRunner:
         return Obstacles(np.vstack([obs.position, pos]), np.vstack([obs.velocity, vel]),
                          np.concatenate([obs.radius, r]))
 
-    def _supervise(self, t: float, P: NDArray, age: NDArray, out: LawOutput, timeout: float,
-                   lo: NDArray, hi: NDArray) -> None:
-        active = np.fromiter((hl.active for hl in self.health), bool, len(self.health))
+    def _supervise(self, t: float, rows: NDArray[np.int64], P: NDArray, age: NDArray,
+                   nonfinite: NDArray, timeout: float, lo: NDArray, hi: NDArray) -> None:
+        """Telemetry age, geofence and a finite command, for the vehicles ``rows`` (states P)."""
         fence = np.less(P, lo).any(axis=1) | np.greater(P, hi).any(axis=1)
-        suspect = active & ((age > timeout) | fence | out.nonfinite)
-        for i in np.flatnonzero(suspect).tolist():  # the checks, vectorised; the reasons per vehicle
+        suspect = (age > timeout) | fence | nonfinite
+        for r in np.flatnonzero(suspect).tolist():  # the checks, vectorised; the reasons per vehicle
+            i = int(rows[r])
             hl = self.health[i]
-            reason = None
-            if age[i] > timeout:
-                reason = f"telemetry lost ({age[i]:.2f} s old > {timeout:g} s)"
-            elif np.any(P[i] < lo) or np.any(P[i] > hi):
-                reason = f"left the geofence at {np.round(P[i], 2).tolist()}"
-            elif out.nonfinite[i]:
-                reason = "non-finite command"
-            if reason:
-                hl.active, hl.reason, hl.lost_at = False, reason, t
-                self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason)
-                self.sessions[i].begin_stop(time.monotonic(), land=False)
-
-    def _send(self, t: float, out: LawOutput) -> None:
-        assert self.frames is not None
-        ned = self.frames.vector_to_local(out.u)
-        finite = np.isfinite(ned).all(axis=1).tolist()
-        rows = ned.tolist()  # Python floats, once for all vehicles
-        ms = round(t * 1000.0)
-        now = time.monotonic()
-        for i, link in enumerate(self.links):
-            if self.health[i].active:
-                if finite[i]:
-                    ax, ay, az = rows[i]
-                    link.send_accel_setpoint(ms, (ax, ay, az))
+            if not hl.active:
+                continue
+            if age[r] > timeout:
+                reason = f"telemetry lost ({age[r]:.2f} s old > {timeout:g} s)"
+            elif fence[r]:
+                reason = f"left the geofence at {np.round(P[r], 2).tolist()}"
             else:
-                self.sessions[i].advance(now, 0.0)  # its hold request, with retries
+                reason = "non-finite command"
+            hl.active, hl.reason, hl.lost_at = False, reason, t
+            self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason)
+            self.sessions[i].begin_stop(time.monotonic(), land=False)
+
+    def _send(self, t: float, rows: NDArray[np.int64], u: NDArray) -> None:
+        """One setpoint to each still-active vehicle of ``rows`` (commands ``u``, mission ENU)."""
+        assert self.frames is not None
+        ned = self.frames.rows_vector_to_local(rows, u)
+        finite = np.isfinite(ned).all(axis=1).tolist()
+        values = ned.tolist()  # Python floats, once for the batch
+        ms = round(t * 1000.0)
+        for r, i in enumerate(rows.tolist()):
+            if self.health[i].active and finite[r]:
+                ax, ay, az = values[r]
+                self.links[i].send_accel_setpoint(ms, (ax, ay, az))
 
     def _mark_start(self, t0: float) -> None:
         self.event("mission_start", clock=round(t0, 6), rate=self.rate)

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_ptpf.core.law import LawOutput
 from gcs_ptpf.live.command import open_links, recording
 from gcs_ptpf.live.runner import LiveRunner, RunOptions, RunResult
 from gcs_ptpf.mission import Mission, load_mission
@@ -104,9 +103,13 @@ class ProbeRunner(LiveRunner):
             self.start_probe.update(P_truth=np.array(Pt), Q_truth=np.array(Qt))
         super().warm_up()
 
-    def _send(self, t: float, out: LawOutput) -> None:
-        super()._send(t, out)
+    def _dispatch(self, law: Any, t: float, *args: Any, **kwargs: Any) -> Any:
+        res = super()._dispatch(law, t, *args, **kwargs)  # every vehicle answered for tick t
         self.grid.append(self.mission_start_clock + getattr(self, "_phase", 0.0))
+        self._fire(t)
+        return res
+
+    def _fire(self, t: float) -> None:
         while self.hooks and self.hooks[0][0] <= t + 1e-9:
             when, fn = self.hooks.pop(0)
             self.fired.append((when, t))
