@@ -283,10 +283,14 @@ class LiveRunner:
             self.event("frame", i + 1, origin_enu=[round(float(x), 3) for x in o])
         return frames
 
-    def states(self, rows: NDArray[np.int64] | None = None
+    def states(self, rows: NDArray[np.int64] | None = None, until: float = math.inf
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Latest mission-frame positions, velocities (k, 3) and telemetry ages (k,) [mission s]
-        of the vehicles ``rows`` (all by default)."""
+        of the vehicles ``rows`` (all by default).
+
+        On the vehicles' shared clock the ages are judged at mission clock ``until`` at the
+        latest (a tick's close): a vehicle answered late, after a stall of the loop, is judged
+        on its tick's grid like the others, so a loss is dated the same live and in replay."""
         idx = np.arange(len(self.links)) if rows is None else rows
         k = idx.shape[0]
         ned_p = np.zeros((k, 3))
@@ -294,7 +298,7 @@ class LiveRunner:
         age = np.full(k, math.inf)
         now = time.monotonic()
         shared = isinstance(self.clock, VehicleClock)
-        t_now = self.clock.now() if shared else 0.0
+        t_now = min(self.clock.now(), until) if shared else 0.0
         for r, i in enumerate(idx.tolist()):
             s = self.links[i].local
             if s is not None:
@@ -502,7 +506,7 @@ class LiveRunner:
                     if loc is not None and loc.seq > seen[i]:
                         arrivals.append(loc.received)
                     used[i] = loc.seq if loc is not None else 0
-                Pr, Qr, age = self.states(rows)
+                Pr, Qr, age = self.states(rows, until=close)
                 c1 = time.perf_counter()
                 o = law.command_rows(t_k, rows, Pr, Qr, obs)
                 core += time.perf_counter() - c1
