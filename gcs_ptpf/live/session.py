@@ -114,7 +114,9 @@ class VehicleSession:
         if land:
             modes.append(p.LAND)
         self._stop_modes = modes
-        self._queue = [f"stop:{i}" for i in range(len(modes))]
+        # ... each acknowledged, and the last one shown by a heartbeat: "stopped" means the
+        # vehicle says it flies that mode, not only that it accepted the command.
+        self._queue = [f"stop:{i}" for i in range(len(modes))] + ["stop:confirm"]
         self.stopping = True
         self.error = None
         self._next(now)
@@ -166,6 +168,12 @@ class VehicleSession:
                 self._next(now)
             elif now - self._t_phase > 60.0:
                 self._fail(f"did not reach {self.takeoff_height} m after take-off")
+        elif ph == "stop:confirm":
+            last = self._stop_modes[-1]
+            if hb is not None and self.profile.active(hb.custom_mode, last):
+                self._next(now)
+            elif now - self._t_phase > MODE_CONFIRM_TIMEOUT:
+                self._fail(f"heartbeat does not show {last.name} (mode is {hb.mode if hb else '?'})")
         elif ph.startswith("stop:"):
             m = self._stop_modes[int(ph.split(":")[1])]
             self._command(now, f"mode {m.name}", MAV_CMD_DO_SET_MODE, m.params)
