@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.live.command import open_links, recording
-from gcs_ptpf.live.runner import LiveRunner, RunOptions, RunResult
+from gcs_ptpf.live.runner import PHASE_STEP, LiveRunner, RunOptions, RunResult
 from gcs_ptpf.mission import Mission, load_mission
 from sitl_mock.process import MockProcess
 
@@ -124,6 +124,18 @@ class ProbeRunner(LiveRunner):
         """Mission time of the mock's simulated time ``sim_t``: the loop locks its tick grid to
         the telemetry's phase, so tick k flies at (start clock + grid shift + k h)."""
         return sim_t - (self.grid[-1] if self.grid else self.mission_start_clock)
+
+
+def loss_window(silenced: tuple[float, float], timeout: float, h: float) -> tuple[float, float]:
+    """Mission-time window in which a vehicle silenced between mission times ``silenced`` must be
+    reported lost: its last sample is ``timeout`` old (vehicle clock) at the first tick after.
+
+    Mission time follows the telemetry's phase (``_lock_phase``): it runs at most PHASE_STEP
+    faster or slower than the vehicles' clock, so a timeout of vehicle time spans up to
+    ``timeout * (1 +- PHASE_STEP)`` of mission time; one tick for the grid."""
+    before, after = silenced
+    return (before + timeout * (1.0 - PHASE_STEP) - 2.0 * h,
+            after + timeout * (1.0 + PHASE_STEP) + h + 1e-6)
 
 
 @dataclass

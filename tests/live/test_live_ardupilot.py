@@ -23,6 +23,7 @@ from live_harness import (
     ProbeRunner,
     assert_guarantees,
     fly,
+    loss_window,
     paper,
 )
 from pymavlink import mavutil
@@ -129,7 +130,7 @@ def test_dead_ardupilot_tcp_vehicle_is_lost_and_does_not_stall_the_others() -> N
     out = m["vehicles_out"]
     assert [o["vehicle"] for o in out] == [dead + 1] and "telemetry lost" in out[0]["reason"]
     killed_at = f.runner.hook_results[0]
-    assert out[0]["t"] <= killed_at + timeout + h + 1e-6, (out[0]["t"], killed_at)
+    assert out[0]["t"] <= loss_window((killed_at, killed_at), timeout, h)[1], (out[0]["t"], killed_at)
     others = [k + 1 for k in range(mission.vehicles.count) if k != dead]
     assert_guarantees(m, numbers=others, settled=False)
     for i, s in enumerate(f.status):

@@ -35,6 +35,7 @@ from live_harness import (
     ProbeRunner,
     assert_guarantees,
     fly,
+    loss_window,
     paper,
     position_gap,
 )
@@ -71,10 +72,10 @@ def test_silenced_vehicle_is_lost_in_time_and_the_others_keep_their_guarantees()
     assert [o["vehicle"] for o in out] == [SILENCED + 1], out
     assert "telemetry lost" in out[0]["reason"]
     lost_at = out[0]["t"]
-    # reported within telemetry_timeout + one tick of the silence (mission time) ...
-    assert lost_at <= after + timeout + h + 1e-6, (lost_at, before, after)
-    # ... and not before the telemetry really was that old
-    assert lost_at >= before + timeout - 2 * h, (lost_at, before, after)
+    # reported within telemetry_timeout + one tick of the silence (mission time), and not
+    # before the telemetry really was that old
+    earliest, latest = loss_window((before, after), timeout, h)
+    assert earliest <= lost_at <= latest, (lost_at, before, after)
     # the others keep every guarantee, judged from the truth, vehicle by vehicle
     others = [n for n in range(1, mission.vehicles.count + 1) if n != SILENCED + 1]
     assert_guarantees(m, numbers=others, settled=False)
