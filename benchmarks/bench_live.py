@@ -26,8 +26,8 @@ script reports, over the mission's ticks, p50/p99 of:
     udpout connections to N loopback sockets that a separate process waits on, as the mock
     waits on its vehicles' sockets): the cost of the N sends alone;
 
-and the ratio (b)/(d) (p50/p50, p99/p99). Targets: at N = 50, p99 latency < 5 ms; the tick
-within 2x of the floor.
+and the ratios (b)/(d) and (b + b')/(d), the tick with the decoding of its samples (p50/p50,
+p99/p99). Targets: at N = 50, p99 latency < 5 ms; the tick within 2x of the floor.
 
 This machine's scheduler (a VM on shared cores) freezes every process now and then for 10-100
 ms (an idle ``sleep(0.001)`` loop oversleeps > 10 ms about twice a second). A probe process
@@ -291,12 +291,14 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
         "decode": pct(np.array(r.decode[1:k])), "latency": pct(np.array(r.latencies)),
         "react": pct(te - newest), "spread": pct(newest - oldest),
         "floor": pct(fl[:, 1] - fl[:, 0]),
+        "whole": pct(np.array(r.tick_times[1:k]) + np.array(r.decode[1:k])),
         "clean": {
             "core": pct(np.array(r.core_times[:k])[clean]), "tick": pct(np.array(r.tick_times[:k])[clean]),
             "decode": pct(np.array(r.decode[:k])[clean][1:]),
             "latency": pct(lat[clean].ravel() if lat is not None else []),
             "react": pct((te - newest)[clean]), "spread": pct((newest - oldest)[clean]),
             "floor": pct((fl[:, 1] - fl[:, 0])[~fl_stalled]),
+            "whole": pct((np.array(r.tick_times[1:k]) + np.array(r.decode[1:k]))[clean[1:]]),
         },
         "stalled_ticks": int(stalled.sum()),
         "stalls": {"count": len(in_flight), "total_ms": float(freeze.sum() * 1e3),
@@ -308,7 +310,9 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
     }
     if prof is not None:
         s = io.StringIO()
-        pstats.Stats(prof, stream=s).sort_stats("tottime").print_stats(25)
+        st = pstats.Stats(prof, stream=s)
+        st.sort_stats("tottime").print_stats(25)
+        st.sort_stats("cumulative").print_stats(r"runner.py|law.py|frames.py|link.py", 30)
         stats["profile"] = s.getvalue()
     return stats
 
@@ -324,8 +328,9 @@ def table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
             + (f"Runner: {args.baseline}. " if args.baseline else "")
             + "Milliseconds, p50 / p99; in brackets the same over the ticks clear of a machine freeze.\n\n")
     cols = ("| N | ticks (missed) | freezes in flight (ticks hit) | (a) core | (b) tick "
-            "| (b') decode per tick | (c) latency | (c') react | spread | (d) floor | (b)/(d) |\n"
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+            "| (b') decode per tick | (c) latency | (c') react | spread | (d) floor | (b)/(d) "
+            "| (b+b')/(d) |\n"
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     lines = []
     for r in rows:
         c = r["clean"]
@@ -333,12 +338,14 @@ def table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
         def f(k: str, r: dict[str, Any] = r, c: dict[str, Any] = c) -> str:
             return f"{r[k]['p50']:.2f} / {r[k]['p99']:.2f} ({c[k]['p50']:.2f} / {c[k]['p99']:.2f})"
 
-        ratio = (f"{r['tick']['p50'] / r['floor']['p50']:.2f} / {r['tick']['p99'] / r['floor']['p99']:.2f} "
-                 f"({c['tick']['p50'] / c['floor']['p50']:.2f} / {c['tick']['p99'] / c['floor']['p99']:.2f})")
+        def ratio(k: str, r: dict[str, Any] = r, c: dict[str, Any] = c) -> str:
+            return (f"{r[k]['p50'] / r['floor']['p50']:.2f} / {r[k]['p99'] / r['floor']['p99']:.2f} "
+                    f"({c[k]['p50'] / c['floor']['p50']:.2f} / {c[k]['p99'] / c['floor']['p99']:.2f})")
+
         st = r["stalls"]
         lines.append(f"| {r['n']} | {r['ticks']} ({r['missed']}) | {st['count']}, max {st['max_ms']:.0f} ms "
                      f"({r['stalled_ticks']}) | {f('core')} | {f('tick')} | {f('decode')} | {f('latency')} "
-                     f"| {f('react')} | {f('spread')} | {f('floor')} | {ratio} |")
+                     f"| {f('react')} | {f('spread')} | {f('floor')} | {ratio('tick')} | {ratio('whole')} |")
     return head + cols + "\n".join(lines) + "\n"
 
 

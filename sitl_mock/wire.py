@@ -2,10 +2,11 @@
 
 pymavlink's encoder costs 20-40 us per message, which is most of the budget at 1000 vehicles
 times 10 Hz. The hot messages (LOCAL_POSITION_NED, HEARTBEAT, ATTITUDE, ...) are therefore
-struct-packed here with the same wire format, MAVLink 2 payload truncation and CRC_EXTRA taken
-from pymavlink's dialect, so they cannot drift from it; the tests decode both with pymavlink
-and compare. Incoming SET_POSITION_TARGET_LOCAL_NED (84), the one message that arrives at the
-stream rate, is fast-parsed the same way; every other datagram goes through pymavlink's parser.
+struct-packed by :func:`gcs_ptpf.mavlink.wire.pack_frame` (the ground station's codec) with
+the same wire format, MAVLink 2 payload truncation and CRC_EXTRA taken from pymavlink's
+dialect, so they cannot drift from it; the tests decode both with pymavlink and compare.
+Incoming SET_POSITION_TARGET_LOCAL_NED (84), the one message that arrives at the stream rate,
+is fast-parsed the same way; every other datagram goes through pymavlink's parser.
 
 Each vehicle owns one :class:`Framer` (its system id, component id and sequence number; the
 fast path and pymavlink share that sequence counter) and one pymavlink parser per peer.
@@ -18,46 +19,10 @@ from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-try:  # C implementation that pymavlink itself prefers; fall back to pure Python.
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
-except Exception:  # pragma: no cover - depends on the environment
-    _mcrf4xx = None
+from gcs_ptpf.crc import crc16
+from gcs_ptpf.mavlink.wire import MAGIC_V2, MessageSpec, pack_frame, spec
 
-MAGIC_V2 = 0xFD
-MAGIC_V1 = 0xFE
-HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sys comp msgid(24 bit)
 CRC = struct.Struct("<H")
-IFLAG_SIGNED = 0x01
-
-
-def _crc_slow(data: bytes, crc: int = 0xFFFF) -> int:
-    for b in data:
-        tmp = b ^ (crc & 0xFF)
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
-
-
-def crc_x25(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX as used by MAVLink (X.25), optionally continuing from ``crc``."""
-    if _mcrf4xx is not None:
-        return int(_mcrf4xx(bytes(data), crc))
-    return _crc_slow(data, crc)
-
-
-class MessageSpec(NamedTuple):
-    """Wire facts of one message type, read from pymavlink's dialect."""
-
-    msgid: int
-    crc_extra: int
-    packer: struct.Struct
-    length: int
-
-
-def spec(msg_class: Any) -> MessageSpec:
-    """Wire facts of a pymavlink message class (``mavlink2.MAVLink_<name>_message``)."""
-    packer: struct.Struct = msg_class.unpacker
-    return MessageSpec(msg_class.id, msg_class.crc_extra, packer, packer.size)
 
 
 LOCAL_POSITION_NED = spec(mavlink2.MAVLink_local_position_ned_message)
@@ -69,11 +34,6 @@ EXTENDED_SYS_STATE = spec(mavlink2.MAVLink_extended_sys_state_message)
 SYS_STATUS = spec(mavlink2.MAVLink_sys_status_message)
 COMMAND_ACK = spec(mavlink2.MAVLink_command_ack_message)
 SET_POSITION_TARGET_LOCAL_NED = spec(mavlink2.MAVLink_set_position_target_local_ned_message)
-
-#: Every message id the dialect knows -> its CRC_EXTRA (to validate frames without decoding).
-CRC_EXTRAS: dict[int, int] = {
-    msgid: cls.crc_extra for msgid, cls in mavlink2.mavlink_map.items()
-}
 
 
 class Framer:
@@ -87,17 +47,10 @@ class Framer:
 
     def frame(self, ms: MessageSpec, *fields: Any) -> bytes:
         """Pack ``fields`` (in wire order) as one MAVLink 2 frame, payload truncated as required."""
-        payload = ms.packer.pack(*fields).rstrip(b"\0") or b"\0"
         mav = self.mav
         seq = mav.seq
         mav.seq = (seq + 1) & 0xFF
-        header = HEADER_V2.pack(
-            MAGIC_V2, len(payload), 0, 0, seq, self.sysid, self.compid,
-            ms.msgid & 0xFFFF, ms.msgid >> 16,
-        )
-        body = header[1:] + payload
-        crc = crc_x25(bytes((ms.crc_extra,)), crc_x25(body))
-        return header[:1] + body + CRC.pack(crc)
+        return pack_frame(ms, seq, self.sysid, self.compid, *fields)
 
     def encode(self, msg: Any) -> bytes:
         """Pack a pymavlink message object (the slow path, for anything not hot)."""
@@ -152,8 +105,7 @@ def fast_setpoint(buf: bytes) -> SetpointFields | None:
     plen = buf[1]
     if buf[2] != 0 or n != plen + 12 or plen > _SP.length or plen == 0:
         return None
-    crc = crc_x25(bytes((_SP.crc_extra,)), crc_x25(buf[1 : 10 + plen]))
-    if crc != CRC.unpack_from(buf, 10 + plen)[0]:
+    if crc16(buf[1 : 10 + plen], _SP.crc_extra) != CRC.unpack_from(buf, 10 + plen)[0]:
         return None
     payload = buf[10 : 10 + plen] + _SP_ZERO[plen:]
     return SetpointFields(buf[5], buf[6], *_SP.packer.unpack(payload))

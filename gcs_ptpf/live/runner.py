@@ -46,9 +46,10 @@ from gcs_ptpf.core.law import FormationLaw, LawOutput, Obstacles
 from gcs_ptpf.errors import StartupError
 from gcs_ptpf.frames import Geodetic, VehicleFrames, enu_from_geodetic
 from gcs_ptpf.live.clock import VehicleClock, WallClock
+from gcs_ptpf.live.latest import LatestStates
 from gcs_ptpf.live.session import VehicleSession
 from gcs_ptpf.mavlink.autopilot import MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION, MSG_LOCAL_POSITION_NED
-from gcs_ptpf.mavlink.link import VehicleLink
+from gcs_ptpf.mavlink.link import LocalState, VehicleLink
 from gcs_ptpf.metrics import MetricsAccumulator
 from gcs_ptpf.mission import Mission
 from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
@@ -126,16 +127,16 @@ class LiveRunner:
         self._last_sweep = -math.inf
         self.clock: WallClock | VehicleClock = (
             VehicleClock(self.opt.speedup) if self.opt.clock == "vehicle" else WallClock(self.opt.speedup))
-        if isinstance(self.clock, VehicleClock):
-            links[0].on_local = lambda link, s: self.clock.observe(s.time_boot_ms, s.received)
-            for other in links[1:]:
-                other.on_local = self._fallback_clock
+        self.latest = LatestStates(len(links))
+        for i, link in enumerate(links):
+            link.on_local = lambda link, s, i=i: self._on_sample(i, link, s)
         self.sessions = [
             VehicleSession(link, mission.flight.takeoff_height, mission.flight.stream_before_offboard,
                            autopilot_takeoff=mission.flight.takeoff == "autopilot")
             for link in links
         ]
         self.health = [VehicleHealth() for _ in links]
+        self._active = np.ones(len(links), dtype=bool)  # mirrors health[i].active, for masks
         self.frames: VehicleFrames | None = None
         self.law: FormationLaw | None = None
         self._last_hb = -math.inf
@@ -147,7 +148,14 @@ class LiveRunner:
         self.core_times: list[float] = []
         self.status_cb: Callable[[LiveRunner, LawOutput | None, float], None] | None = None
 
-    def _fallback_clock(self, link: VehicleLink, s: Any) -> None:
+    def _on_sample(self, i: int, link: VehicleLink, s: LocalState) -> None:
+        """Vehicle ``i``'s LOCAL_POSITION_NED, as it is decoded: the state table and the clock."""
+        self.latest.update(i, s)
+        if not isinstance(self.clock, VehicleClock):
+            return
+        if i == 0:
+            self.clock.observe(s.time_boot_ms, s.received)
+            return
         # The reference vehicle (the first) is silent: keep the clock alive from the others.
         ref = self.links[0].local
         if ref is None or (s.received - ref.received) * self.opt.speedup > 0.2:
@@ -292,23 +300,13 @@ class LiveRunner:
         latest (a tick's close): a vehicle answered late, after a stall of the loop, is judged
         on its tick's grid like the others, so a loss is dated the same live and in replay."""
         idx = np.arange(len(self.links)) if rows is None else rows
-        k = idx.shape[0]
-        ned_p = np.zeros((k, 3))
-        ned_v = np.zeros((k, 3))
-        age = np.full(k, math.inf)
-        now = time.monotonic()
-        shared = isinstance(self.clock, VehicleClock)
-        t_now = min(self.clock.now(), until) if shared else 0.0
-        for r, i in enumerate(idx.tolist()):
-            s = self.links[i].local
-            if s is not None:
-                ned_p[r] = s.position
-                ned_v[r] = s.velocity
-                # Mock swarms share one simulated clock: judge age on it (a slow mock is not a
-                # lost one). Real vehicles boot at different times: judge by receive time.
-                age[r] = (t_now - s.time_boot_ms * 1e-3) if shared else (now - s.received) * self.opt.speedup
+        # Mock swarms share one simulated clock: judge age on it (a slow mock is not a lost
+        # one). Real vehicles boot at different times: judge by receive time.
+        shared = min(self.clock.now(), until) if isinstance(self.clock, VehicleClock) else None
+        tbl = self.latest
+        age = tbl.ages(idx, shared, time.monotonic(), self.opt.speedup)
         assert self.frames is not None
-        P, Q = self.frames.rows_to_mission(idx, ned_p, ned_v)
+        P, Q = self.frames.rows_to_mission(idx, tbl.position[idx], tbl.velocity[idx])
         return P, Q, age
 
     def check_initial(self) -> None:
@@ -403,7 +401,7 @@ class LiveRunner:
         ticks = missed = 0
         last_status = -math.inf
         fence_lo, fence_hi = m.flight.geofence_min, m.flight.geofence_max
-        seen = [0] * n
+        seen = np.zeros(n, dtype=np.int64)
         timeout = m.flight.telemetry_timeout
         while not self.stopped():
             t_k = k * self.h
@@ -447,14 +445,14 @@ class LiveRunner:
             k += 1
         return acc, acc_truth, rec, rec_truth, ticks, missed
 
-    def _fresh(self, seen: list[int]) -> NDArray[np.bool_]:
+    def _fresh(self, seen: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Per vehicle: active and a sample newer than the previous tick's."""
-        return np.array([hl.active and link.local is not None and link.local.seq > seen[i]
-                         for i, (link, hl) in enumerate(zip(self.links, self.health, strict=True))])
+        return self._active & self.latest.fresh(seen)
 
-    def _dispatch(self, law: FormationLaw, t_k: float, close: float, seen: list[int],
+    def _dispatch(self, law: FormationLaw, t_k: float, close: float, seen: NDArray[np.int64],
                   obstacles: Any, timeout: float, lo: NDArray, hi: NDArray
-                  ) -> tuple[LawOutput, NDArray[np.float64], NDArray[np.float64], list[int], list[float]]:
+                  ) -> tuple[LawOutput, NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
+                             list[float]]:
         """Answer every vehicle for tick ``t_k``, each as soon as its fresh sample is in.
 
         The filters need no vehicle state: they advance once, at the tick's first answer. Each
@@ -490,22 +488,19 @@ class LiveRunner:
         q2 = law.state.data[1].copy()  # type: ignore[union-attr]
         rho1 = rho2 = None
         served = np.zeros(n, dtype=bool)
-        used = list(seen)
+        used = seen.copy()
+        tbl = self.latest
         deadline = close
         while True:
             due = self.clock.now() >= deadline or self.stopped()
-            active = np.array([hl.active for hl in self.health])
+            active = self._active.copy()
             todo = (active & ~served) if due else (self._fresh(seen) & ~served)
             if todo.any():
                 w0 = time.perf_counter()
                 rows = np.flatnonzero(todo)
-                received = [self.links[i].local.received if self.links[i].local is not None else None
-                            for i in rows.tolist()]
-                for i in rows.tolist():
-                    loc = self.links[i].local
-                    if loc is not None and loc.seq > seen[i]:
-                        arrivals.append(loc.received)
-                    used[i] = loc.seq if loc is not None else 0
+                seq, received = tbl.seq[rows], tbl.received[rows]
+                arrivals.extend(received[seq > seen[rows]].tolist())
+                used[rows] = seq
                 Pr, Qr, age = self.states(rows, until=close)
                 c1 = time.perf_counter()
                 o = law.command_rows(t_k, rows, Pr, Qr, obs)
@@ -518,9 +513,8 @@ class LiveRunner:
                 self._supervise(t_k, rows, Pr, age, o.nonfinite, timeout, lo, hi)
                 self._send(t_k, rows, o.u)
                 sent = time.monotonic()
-                for i, r in zip(rows.tolist(), received, strict=True):
-                    if r is not None and self.health[i].active:
-                        self.latencies.append(sent - r)  # this sample's arrival -> its setpoint
+                ok = (seq > 0) & self._active[rows]  # this sample's arrival -> its setpoint
+                self.latencies.extend((sent - received[ok]).tolist())
                 served[rows] = True
                 busy += time.perf_counter() - w0
             if due or not (active & ~served).any():
@@ -637,6 +631,7 @@ class LiveRunner:
             else:
                 reason = "non-finite command"
             hl.active, hl.reason, hl.lost_at = False, reason, t
+            self._active[i] = False
             self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason)
             self.sessions[i].begin_stop(time.monotonic(), land=False)
 

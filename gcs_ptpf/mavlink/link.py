@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,6 +23,14 @@ from pymavlink import mavutil
 import gcs_ptpf.mavlink  # noqa: F401  (selects MAVLink 2 before mavutil loads)
 from gcs_ptpf.frames import Geodetic
 from gcs_ptpf.mavlink.modes import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, is_armed, mode_name
+from gcs_ptpf.mavlink.wire import (
+    LOCAL_POSITION_NED,
+    SET_POSITION_TARGET_LOCAL_NED,
+    Frame,
+    decode_local_position_ned,
+    pack_frame,
+    split_datagram,
+)
 
 Recorder = Callable[[bytes], None]
 
@@ -30,6 +39,11 @@ GCS_COMPONENT = 190
 #: acceleration only; the autopilot keeps its heading (what MAVSDK's set_acceleration_ned sends)
 MASK_ACCEL_ONLY = 0x0C3F  # 3135
 MAV_FRAME_LOCAL_NED = 1
+#: what :meth:`VehicleLink._handle` reads from pymavlink's decode (HEARTBEAT, COMMAND_ACK,
+#: GPS_GLOBAL_ORIGIN, HOME_POSITION, STATUSTEXT, ADSB_VEHICLE); every other frame of a datagram
+#: is only checked and counted, or (LOCAL_POSITION_NED) decoded by ``wire``
+DECODED_BY_PYMAVLINK = frozenset({0, 77, 49, 242, 253, 246})
+_HEADER_LEN_V1 = 6  # pymavlink's parser state at rest expects a MAVLink 1 header + 2
 #: s between reconnection attempts of a TCP link whose peer closed it
 RECONNECT_INTERVAL = 1.0
 
@@ -107,6 +121,8 @@ class VehicleLink:
     _rate_t0: float = field(init=False, default=0.0)
     _rate_n0: int = field(init=False, default=0)
     _reconnect_at: float = field(init=False, default=-math.inf)
+    _mavlink2: bool = field(init=False, default=False)
+    _pinned: tuple[str, int] | None = field(init=False, default=None)
     rate_hz: float = field(init=False, default=0.0)
     adsb: dict[int, Any] = field(init=False, default_factory=dict)
     on_local: Callable[[VehicleLink, LocalState], None] | None = field(init=False, default=None)
@@ -120,6 +136,8 @@ class VehicleLink:
         except Exception as exc:  # pymavlink raises bare socket/serial errors
             raise ConnectionError(f"vehicle {self.index + 1}: cannot open {self.endpoint!r}: {exc}") from exc
         self.conn.mav.robust_parsing = True
+        dialect = sys.modules[type(self.conn.mav).__module__]
+        self._mavlink2 = getattr(dialect, "WIRE_PROTOCOL_VERSION", "") == "2.0"
         self._rate_t0 = self.clock()
         if isinstance(self.conn, mavutil.mavtcp):
             # pymavlink reconnects a TCP link inside recv/write and sleeps reconnect_delay (1 s)
@@ -148,6 +166,7 @@ class VehicleLink:
             self._reconnect_at = now
         handled = 0
         server = bool(getattr(self.conn, "udp_server", False))
+        datagram = isinstance(self.conn, mavutil.mavudp)
         for _ in range(max_packets):
             addr = None
             try:
@@ -162,18 +181,57 @@ class VehicleLink:
                 break  # e.g. ICMP port unreachable on a udpout link: nothing to read
             if not data:
                 break
-            try:
-                msgs = self.conn.mav.parse_buffer(data)
-            except Exception:  # a parser error must never stop the loop
-                self.counters.bad += 1
-                continue
-            ours = False
-            for msg in msgs or ():
-                handled += 1
-                ours = self._handle(msg) or ours
+            if datagram:  # whole frames: framed here (the hot ones), pymavlink for the rest
+                n, ours = self._handle_datagram(data)
+                self._drop_partial()
+            else:  # a byte stream (TCP, serial): pymavlink reassembles frames across reads
+                n, ours = self._parse(data)
+            handled += n
             if addr is not None and ours:
                 self._pin(addr)
         return handled
+
+    def _parse(self, data: bytes) -> tuple[int, bool]:
+        """pymavlink parses ``data``; (messages handled, any from our vehicle)."""
+        try:
+            msgs = self.conn.mav.parse_buffer(data)
+        except Exception:  # a parser error must never stop the loop
+            self.counters.bad += 1
+            return 0, False
+        ours = False
+        n = 0
+        for msg in msgs or ():
+            n += 1
+            ours = self._handle(msg) or ours
+        return n, ours
+
+    def _drop_partial(self) -> None:
+        """A frame cut short at the end of a datagram is garbage, never the start of the next
+        datagram (UDP carries whole frames): pymavlink would splice the two, and a truncated
+        packet would swallow the good one after it. Count it bad and forget it."""
+        mav = self.conn.mav
+        if mav.buf_len():
+            self.counters.bad += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = _HEADER_LEN_V1 + 2
+            mav.have_prefix_error = False
+
+    def _handle_datagram(self, data: bytes) -> tuple[int, bool]:
+        """The hot frames (telemetry the loop reads or ignores) checked and decoded in
+        :mod:`~gcs_ptpf.mavlink.wire`; the others, and anything malformed, by pymavlink."""
+        n = 0
+        ours = False
+        for f in split_datagram(data):
+            if isinstance(f, bytes):
+                k, o = self._parse(f)
+            elif f.msgid in DECODED_BY_PYMAVLINK:
+                k, o = self._parse(f.raw)
+            else:
+                k, o = 1, self._handle_frame(f)
+            n += k
+            ours = ours or o
+        return n, ours
 
     def _pin(self, addr: tuple[str, int]) -> None:
         """Send only to the address our vehicle speaks from.
@@ -183,10 +241,52 @@ class VehicleLink:
         The link answers the address that last delivered a message from the expected system.
         """
         clients = self.conn.clients
+        if addr == self._pinned and len(clients) == 1:
+            return  # the usual case, once per datagram: no set built
         if clients != {addr}:
             clients.clear()
             clients.add(addr)
             self.conn.clients_last_alive[addr] = time.time()
+        self._pinned = addr
+
+    def _account(self, raw: bytes, src: int, comp: int, seq: int) -> bool:
+        """Record a received frame and count it; True if it is from our vehicle's system."""
+        if self.recorder is not None:
+            self.recorder(raw)
+        if src != self.sysid:
+            self.counters.foreign += 1
+            return False
+        self.counters.received += 1
+        if comp == 1:
+            if self._last_seq is not None:
+                gap = (seq - self._last_seq - 1) % 256
+                if 0 < gap < 128:
+                    self.counters.seq_gaps += gap
+            self._last_seq = seq
+        return True
+
+    def _on_local(self, time_boot_ms: int, position: tuple[float, float, float],
+                  velocity: tuple[float, float, float], now: float) -> None:
+        """A LOCAL_POSITION_NED: the latest state (a non-finite one is counted bad, not kept)."""
+        if not all(map(math.isfinite, position + velocity)):
+            self.counters.bad += 1
+            return
+        self.counters.local_positions += 1
+        self.local = LocalState(time_boot_ms, position, velocity, now, self.counters.local_positions)
+        if now - self._rate_t0 >= 1.0:
+            self.rate_hz = (self.counters.local_positions - self._rate_n0) / (now - self._rate_t0)
+            self._rate_t0, self._rate_n0 = now, self.counters.local_positions
+        if self.on_local is not None:
+            self.on_local(self, self.local)
+
+    def _handle_frame(self, f: Frame) -> bool:
+        """A frame framed and CRC-checked by :func:`split_datagram` (see DECODED_BY_PYMAVLINK)."""
+        if not self._account(f.raw, f.sysid, f.compid, f.seq):
+            return False
+        if f.msgid == LOCAL_POSITION_NED.msgid:
+            t, pos, vel = decode_local_position_ned(f.payload)
+            self._on_local(t, pos, vel, self.clock())
+        return True
 
     def _handle(self, msg: Any) -> bool:
         """Handle one message; True if it came from our vehicle's system."""
@@ -194,34 +294,12 @@ class VehicleLink:
         if mtype == "BAD_DATA":
             self.counters.bad += 1
             return False
-        if self.recorder is not None:
-            self.recorder(bytes(msg.get_msgbuf()))
-        src = msg.get_srcSystem()
-        if src != self.sysid:
-            self.counters.foreign += 1
+        if not self._account(bytes(msg.get_msgbuf()), msg.get_srcSystem(), msg.get_srcComponent(),
+                             msg.get_seq()):
             return False
-        self.counters.received += 1
-        seq = msg.get_seq()
-        if self._last_seq is not None and msg.get_srcComponent() == 1:
-            gap = (seq - self._last_seq - 1) % 256
-            if 0 < gap < 128:
-                self.counters.seq_gaps += gap
-        if msg.get_srcComponent() == 1:
-            self._last_seq = seq
         now = self.clock()
         if mtype == "LOCAL_POSITION_NED":
-            vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-            if not all(math.isfinite(v) for v in vals):
-                self.counters.bad += 1
-                return True
-            self.counters.local_positions += 1
-            self.local = LocalState(int(msg.time_boot_ms), (msg.x, msg.y, msg.z),
-                                    (msg.vx, msg.vy, msg.vz), now, self.counters.local_positions)
-            if now - self._rate_t0 >= 1.0:
-                self.rate_hz = (self.counters.local_positions - self._rate_n0) / (now - self._rate_t0)
-                self._rate_t0, self._rate_n0 = now, self.counters.local_positions
-            if self.on_local is not None:
-                self.on_local(self, self.local)
+            self._on_local(int(msg.time_boot_ms), (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now)
         elif mtype == "HEARTBEAT":
             if msg.get_srcComponent() != 1 and self.heartbeat is not None:
                 return True  # a camera, gimbal or companion: not the autopilot
@@ -259,6 +337,21 @@ class VehicleLink:
         if self.recorder is not None:
             self.recorder(bytes(msg.get_msgbuf()))
 
+    def _write(self, buf: bytes) -> None:
+        """Send a frame packed here with the link's sequence number, as ``mav.send`` does."""
+        mav = self.conn.mav
+        try:
+            self.conn.write(buf)
+        except OSError:
+            self.counters.send_errors += 1
+            return
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        self.counters.sent += 1
+        if self.recorder is not None:
+            self.recorder(buf)
+
     # --- identity --------------------------------------------------------------------------
 
     @property
@@ -285,10 +378,19 @@ class VehicleLink:
 
     def send_accel_setpoint(self, time_boot_ms: int, accel_ned: tuple[float, float, float]) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, acceleration only, in the vehicle's LOCAL_NED frame."""
+        mav = self.conn.mav
+        if not self._mavlink2 or mav.signing.sign_outgoing:
+            ax, ay, az = accel_ned
+            self._send(mav.set_position_target_local_ned_encode(
+                time_boot_ms & 0xFFFFFFFF, self.sysid, 1, MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY,
+                0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az, 0.0, 0.0))
+            return
+        # the loop's one message per vehicle and tick: packed by ``wire``, as pymavlink would
         ax, ay, az = accel_ned
-        self._send(self.conn.mav.set_position_target_local_ned_encode(
-            time_boot_ms & 0xFFFFFFFF, self.sysid, 1, MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY,
-            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az, 0.0, 0.0))
+        self._write(pack_frame(
+            SET_POSITION_TARGET_LOCAL_NED, mav.seq, mav.srcSystem, mav.srcComponent,
+            time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az, 0.0, 0.0,
+            MASK_ACCEL_ONLY, self.sysid, 1, MAV_FRAME_LOCAL_NED))
 
     def send_command(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
         """COMMAND_LONG to the autopilot; the ACK lands in :attr:`acks`."""

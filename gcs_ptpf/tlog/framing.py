@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_ptpf.tlog.crc import crc16_columns
+from gcs_ptpf.crc import crc16_columns
 from gcs_ptpf.tlog.dialect import LookupTables, lookup_tables
 
 STAMP_BYTES = 8

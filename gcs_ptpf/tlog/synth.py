@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_ptpf.tlog.crc import crc16_columns
+from gcs_ptpf.crc import crc16_columns
 from gcs_ptpf.tlog.dialect import MessageSpec, msgid_of, specs
 from gcs_ptpf.tlog.framing import HEADER_V2, MAGIC_V2, STAMP_BYTES
 

@@ -23,15 +23,6 @@ def pymav(sysid: int, seq: int) -> mavlink2.MAVLink:
     return m
 
 
-def test_crc_matches_pymavlink_reference() -> None:
-    from pymavlink.generator.mavcrc import x25crc_slow
-
-    for data in (b"", b"\x00", b"123456789", bytes(range(256))):
-        assert wire.crc_x25(data) == x25crc_slow(data).crc
-    # CRC-16/MCRF4XX check value of "123456789"
-    assert wire.crc_x25(b"123456789") == 0x6F91
-
-
 @settings(max_examples=300, deadline=None)
 @given(sysid=st.integers(1, 255), seq=u8, t=st.integers(0, 2**32 - 1),
        vals=st.lists(f32, min_size=6, max_size=6))

@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tlog_helpers import T0_US, LogBuilder, mavlink, record, simple_flight
 
+from gcs_ptpf.crc import crc16, crc16_columns
 from gcs_ptpf.tlog import HOT_TYPES, parse_tlog, read_tlog
-from gcs_ptpf.tlog.crc import crc16, crc16_columns
 from gcs_ptpf.tlog.dialect import dtype_from_struct, msgid_of, specs
 
 

@@ -3,11 +3,14 @@
 MAVLink checksums the packet from the byte after the magic through the end of the payload, then
 one more byte: the message's CRC_EXTRA (a hash of its field layout), so a packet decoded with
 the wrong layout fails the check. Reflected polynomial 0x8408, initial value 0xFFFF, no final
-xor. The table form ``crc = (crc >> 8) ^ T[(crc ^ byte) & 0xFF]`` is five numpy operations per
-byte position, applied to a whole column of same-length packets at once.
+xor. The scalar form rides on ``binascii`` (C); the table form
+``crc = (crc >> 8) ^ T[(crc ^ byte) & 0xFF]`` is five numpy operations per byte position,
+applied to a whole column of same-length packets at once (the .tlog reader).
 """
 
 from __future__ import annotations
+
+import binascii
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,18 +27,23 @@ def _table() -> NDArray[np.uint16]:
 
 
 TABLE: NDArray[np.uint16] = _table()
-_TABLE_LIST: list[int] = TABLE.tolist()
+#: bit-reversed bytes: MCRF4XX is CRC-CCITT (poly 0x1021) on reflected bits
+_REV8 = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
 
 
-def crc16(data: bytes | bytearray | memoryview, extra: int | None = None) -> int:
-    """CRC-16/MCRF4XX of ``data``, then of the ``extra`` byte when given (MAVLink's CRC_EXTRA)."""
-    crc = 0xFFFF
-    table = _TABLE_LIST
-    for b in bytes(data):
-        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
-    if extra is not None:
-        crc = (crc >> 8) ^ table[(crc ^ extra) & 0xFF]
-    return crc
+def _rev16(x: int) -> int:
+    return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
+
+
+def crc16(data: bytes | bytearray | memoryview, extra: int | None = None, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX of ``data`` continuing from ``crc``, then of the ``extra`` byte when given
+    (MAVLink's CRC_EXTRA).
+
+    ``binascii.crc_hqx`` (C) computes the unreflected CRC-CCITT; over the bit-reversed bytes,
+    from the bit-reversed start value and bit-reversed at the end, it is MCRF4XX: the speed of
+    C (about 1 us per frame) with no extra dependency."""
+    buf = bytes(data) if extra is None else bytes(data) + bytes((extra,))
+    return _rev16(binascii.crc_hqx(buf.translate(_REV8), _rev16(crc)))
 
 
 def crc16_columns(
