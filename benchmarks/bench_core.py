@@ -66,10 +66,13 @@ def worker(quick: bool) -> dict:
             start = max(reps + 1, 1000)
             for k in range(reps + 1, start):
                 law.step(k * h, P, Q, field.at(k * h))
-            t0 = time.perf_counter()
-            for k in range(start, start + reps):
-                law.step(k * h, P, Q, field.at(k * h))
-            steady = (time.perf_counter() - t0) / reps * 1e6
+            blocks = []  # the median of 5 blocks: one machine freeze (10-170 ms) spoils one
+            for b in range(5):
+                t0 = time.perf_counter()
+                for k in range(start + b * reps, start + (b + 1) * reps):
+                    law.step(k * h, P, Q, field.at(k * h))
+                blocks.append((time.perf_counter() - t0) / reps * 1e6)
+            steady = float(np.median(blocks))
             out["step_us"][f"N={n},M={m}"] = f"{first:.0f} / {steady:.0f}"
     for name in ("paper", "paper_intent", "paper_flight", "field_lawnmower"):
         mission = load_mission(ROOT / "mission_configs" / f"{name}.toml")

@@ -6,9 +6,10 @@ everywhere. :func:`fast` returns a numba-compiled twin of a kernel (compiled on 
 cached on disk) whose calls to other kernels go to *their* twins, so a whole tick runs compiled.
 
 Which to use is a size question, not a taste: at N = 6 numpy's per-call overhead (~1 us a call,
-~60 calls a tick) dominates and the compiled twin is 10x faster; at N = 1000 numpy's vectorised
-loops (SIMD transcendental functions) beat numba's element loops. Callers pick with
-:func:`choose`: compiled below :data:`SMALL_N` vehicles, numpy above. One source, two speeds.
+~60 calls a tick) dominates and the compiled twin is 10x faster; at N = 1000 they are even with
+2 obstacles and the twin 1.7x faster with 20; at N = 10 000 numpy's vectorised loops (SIMD
+transcendental functions) catch up with numba's element loops. Callers pick with
+:func:`choose`: compiled up to :data:`SMALL_N` vehicles, numpy above. One source, two speeds.
 ``GCS_PTPF_JIT=0`` (or no numba installed) disables compilation entirely.
 """
 
@@ -34,7 +35,7 @@ except ImportError:  # pragma: no cover
 
 ENABLED: bool = _numba is not None and os.environ.get("GCS_PTPF_JIT", "1") != "0"
 #: vehicles at or below which the compiled twins are used
-SMALL_N = int(os.environ.get("GCS_PTPF_JIT_MAX_N", "200"))
+SMALL_N = int(os.environ.get("GCS_PTPF_JIT_MAX_N", "2000"))
 
 _KERNELS: dict[str, Callable[..., Any]] = {}
 _TWINS: dict[str, Callable[..., Any]] = {}

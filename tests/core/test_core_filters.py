@@ -93,12 +93,12 @@ def test_per_agent_filters_equal_vectorised_on_random_pinned_graph(switch: str) 
     assert np.abs(state.q1).max() > 1.0
 
 
-def test_per_agent_filters_equal_vectorised_above_the_jit_size_threshold() -> None:
+def test_per_agent_filters_equal_vectorised_above_the_jit_size_threshold(
+        monkeypatch: pytest.MonkeyPatch) -> None:
     # Above jit.SMALL_N vehicles the vectorised step runs as numpy while the one-agent step
-    # stays compiled: the two backends must still agree.
+    # stays compiled: the two backends must still agree. (Threshold lowered: a quick run.)
+    monkeypatch.setattr(jit, "SMALL_N", 60)
     n = jit.SMALL_N + 5
-    if n > 400:
-        pytest.skip("GCS_PTPF_JIT_MAX_N set too high for a quick per-agent run")
     g = random_pinned_graph(n=n, seed=5)
     ref = LineReference.create([1.0, -2.0, 3.0], [0.5, 1.0, 0.1])
     params = FilterParams()
