@@ -8,6 +8,8 @@ import time
 from typing import Any
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_ptpf.mavlink.link import MASK_ACCEL_ONLY, VehicleLink
@@ -132,3 +134,41 @@ def test_setpoint_bytes_are_pymavlinks_and_recorded_as_sent() -> None:
     finally:
         rx.close()
         link.close()
+
+
+_GOOD = _datagrams()
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(
+    st.one_of(
+        st.binary(max_size=120),
+        st.tuples(st.sampled_from(_GOOD), st.integers(0, 200), st.integers(0, 7)).map(
+            lambda g: _flip(g[0], g[1], g[2])),
+        st.tuples(st.sampled_from(_GOOD), st.integers(1, 60)).map(lambda g: g[0][: g[1]]),
+        st.sampled_from(_GOOD),
+    ),
+    min_size=1, max_size=12,
+))
+def test_any_datagrams_never_raise_and_mean_what_pymavlink_means(datagrams: list[bytes]) -> None:
+    """Fuzz: random bytes, flipped bits and truncations of real frames, good frames, in any
+    order: the fast path never raises and leaves every counter and state as pymavlink does."""
+    base = free_port_base(2)
+    fast, rec_fast = _link(base, slow=False)
+    slow, rec_slow = _link(base + 1, slow=True)
+    try:
+        for d in datagrams:
+            fast._handle_datagram(d)
+            fast._drop_partial()
+            slow._handle_datagram(d)
+            slow._drop_partial()
+            assert _observed(fast, rec_fast) == _observed(slow, rec_slow)
+    finally:
+        fast.close()
+        slow.close()
+
+
+def _flip(data: bytes, pos: int, bit: int) -> bytes:
+    b = bytearray(data)
+    b[pos % len(b)] ^= 1 << bit
+    return bytes(b)
