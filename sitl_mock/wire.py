@@ -48,9 +48,9 @@ class Framer:
     def frame(self, ms: MessageSpec, *fields: Any) -> bytes:
         """Pack ``fields`` (in wire order) as one MAVLink 2 frame, payload truncated as required."""
         mav = self.mav
-        seq = mav.seq
-        mav.seq = (seq + 1) & 0xFF
-        return pack_frame(ms, seq, self.sysid, self.compid, *fields)
+        frame = pack_frame(ms, mav.seq, self.sysid, self.compid, *fields)
+        mav.seq = (mav.seq + 1) & 0xFF  # after packing: a field that does not pack skips no seq
+        return frame
 
     def encode(self, msg: Any) -> bytes:
         """Pack a pymavlink message object (the slow path, for anything not hot)."""

@@ -62,6 +62,7 @@ SWEEP = 0.05
 PHASE_TARGET = 0.5
 #: at most this many periods of grid shift per tick (mission time within 2 % of the clock's rate)
 PHASE_STEP = 0.02
+F32_MAX = float(np.finfo(np.float32).max)
 
 TruthSource = Callable[[], tuple[float, NDArray[np.float64], NDArray[np.float64]]]
 
@@ -109,6 +110,10 @@ class LiveRunner:
 
     def __init__(self, mission: Mission, links: list[VehicleLink], options: RunOptions | None = None,
                  writer: Any = None) -> None:
+        if not math.isfinite(mission.law.controller.a_max):
+            raise StartupError("controller.a_max is inf: a live flight needs a finite acceleration "
+                               "limit (a multirotor gives ~10 m/s^2); set [controller] a_max in "
+                               f"{mission.source}")
         if len(links) != mission.vehicles.count:
             raise StartupError(f"{len(links)} links for {mission.vehicles.count} vehicles")
         self.mission = mission
@@ -129,6 +134,8 @@ class LiveRunner:
             VehicleClock(self.opt.speedup) if self.opt.clock == "vehicle" else WallClock(self.opt.speedup))
         self.latest = LatestStates(len(links))
         for i, link in enumerate(links):
+            if link.local is not None:  # read before the runner existed
+                self.latest.update(i, link.local)
             link.on_local = lambda link, s, i=i: self._on_sample(i, link, s)
         self.sessions = [
             VehicleSession(link, mission.flight.takeoff_height, mission.flight.stream_before_offboard,
@@ -630,16 +637,22 @@ class LiveRunner:
                 reason = f"left the geofence at {np.round(P[r], 2).tolist()}"
             else:
                 reason = "non-finite command"
-            hl.active, hl.reason, hl.lost_at = False, reason, t
-            self._active[i] = False
+            self._deactivate(i, reason, t)
             self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason)
             self.sessions[i].begin_stop(time.monotonic(), land=False)
+
+    def _deactivate(self, i: int, reason: str, t: float) -> None:
+        """Vehicle ``i`` leaves the loop (its health and the loop's mask, together)."""
+        hl = self.health[i]
+        hl.active, hl.reason, hl.lost_at = False, reason, t
+        self._active[i] = False
 
     def _send(self, t: float, rows: NDArray[np.int64], u: NDArray) -> None:
         """One setpoint to each still-active vehicle of ``rows`` (commands ``u``, mission ENU)."""
         assert self.frames is not None
         ned = self.frames.rows_vector_to_local(rows, u)
-        finite = np.isfinite(ned).all(axis=1).tolist()
+        # finite and representable as float32 on the wire (|x| <= FLT_MAX; NaN fails too)
+        finite = (np.abs(ned) <= F32_MAX).all(axis=1).tolist()
         values = ned.tolist()  # Python floats, once for the batch
         ms = round(t * 1000.0)
         for r, i in enumerate(rows.tolist()):

@@ -28,6 +28,7 @@ from gcs_ptpf.mavlink.wire import (
     SET_POSITION_TARGET_LOCAL_NED,
     Frame,
     decode_local_position_ned,
+    msgid,
     pack_frame,
     split_datagram,
 )
@@ -39,10 +40,12 @@ GCS_COMPONENT = 190
 #: acceleration only; the autopilot keeps its heading (what MAVSDK's set_acceleration_ned sends)
 MASK_ACCEL_ONLY = 0x0C3F  # 3135
 MAV_FRAME_LOCAL_NED = 1
-#: what :meth:`VehicleLink._handle` reads from pymavlink's decode (HEARTBEAT, COMMAND_ACK,
-#: GPS_GLOBAL_ORIGIN, HOME_POSITION, STATUSTEXT, ADSB_VEHICLE); every other frame of a datagram
-#: is only checked and counted, or (LOCAL_POSITION_NED) decoded by ``wire``
-DECODED_BY_PYMAVLINK = frozenset({0, 77, 49, 242, 253, 246})
+#: the messages :meth:`VehicleLink._handle` reads fields of from pymavlink's decode; every
+#: other frame of a datagram is only checked and counted, or (LOCAL_POSITION_NED) decoded by
+#: ``wire`` (a test holds this list to the branches of ``_handle``)
+PYMAVLINK_TYPES = ("HEARTBEAT", "COMMAND_ACK", "GPS_GLOBAL_ORIGIN", "HOME_POSITION", "STATUSTEXT",
+                   "ADSB_VEHICLE")
+DECODED_BY_PYMAVLINK = frozenset(msgid(name) for name in PYMAVLINK_TYPES)
 _HEADER_LEN_V1 = 6  # pymavlink's parser state at rest expects a MAVLink 1 header + 2
 #: s between reconnection attempts of a TCP link whose peer closed it
 RECONNECT_INTERVAL = 1.0
@@ -181,11 +184,14 @@ class VehicleLink:
                 break  # e.g. ICMP port unreachable on a udpout link: nothing to read
             if not data:
                 break
-            if datagram:  # whole frames: framed here (the hot ones), pymavlink for the rest
+            if datagram and not self._verifies_signatures():
+                # whole frames: framed here (the hot ones), pymavlink for the rest
                 n, ours = self._handle_datagram(data)
                 self._drop_partial()
             else:  # a byte stream (TCP, serial): pymavlink reassembles frames across reads
                 n, ours = self._parse(data)
+                if datagram:
+                    self._drop_partial()
             handled += n
             if addr is not None and ours:
                 self._pin(addr)
@@ -204,6 +210,10 @@ class VehicleLink:
             n += 1
             ours = self._handle(msg) or ours
         return n, ours
+
+    def _verifies_signatures(self) -> bool:
+        """A signing key is set: pymavlink must see every frame (it refuses unsigned ones)."""
+        return getattr(getattr(self.conn.mav, "signing", None), "secret_key", None) is not None
 
     def _drop_partial(self) -> None:
         """A frame cut short at the end of a datagram is garbage, never the start of the next
@@ -241,7 +251,7 @@ class VehicleLink:
         The link answers the address that last delivered a message from the expected system.
         """
         clients = self.conn.clients
-        if addr == self._pinned and len(clients) == 1:
+        if addr == self._pinned and len(clients) == 1 and addr in clients:
             return  # the usual case, once per datagram: no set built
         if clients != {addr}:
             clients.clear()

@@ -49,6 +49,14 @@ def spec(msg_class: Any) -> MessageSpec:
 KNOWN: dict[int, tuple[int, int]] = {
     msgid: (cls.crc_extra, cls.unpacker.size) for msgid, cls in mavlink2.mavlink_map.items()
 }
+
+
+def msgid(name: str) -> int:
+    """The dialect's id of message ``name`` (e.g. "HEARTBEAT")."""
+    value: int = getattr(mavlink2, f"MAVLINK_MSG_ID_{name.upper()}")
+    return value
+
+
 LOCAL_POSITION_NED = spec(mavlink2.MAVLink_local_position_ned_message)
 SET_POSITION_TARGET_LOCAL_NED = spec(mavlink2.MAVLink_set_position_target_local_ned_message)
 

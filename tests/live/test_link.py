@@ -172,3 +172,30 @@ def _flip(data: bytes, pos: int, bit: int) -> bytes:
     b = bytearray(data)
     b[pos % len(b)] ^= 1 << bit
     return bytes(b)
+
+
+def test_every_message_handle_reads_is_decoded_by_pymavlink_on_the_fast_path() -> None:
+    """A message ``_handle`` reads fields of must not be skipped by the datagram fast path
+    (it would work over TCP and silently not over UDP)."""
+    import inspect
+    import re
+
+    from gcs_ptpf.mavlink import link as link_module
+
+    names = set(re.findall(r'mtype == "([A-Z_0-9]+)"', inspect.getsource(VehicleLink._handle)))
+    names -= {"BAD_DATA", "LOCAL_POSITION_NED"}  # not a message; decoded by the fast path
+    assert names and names == set(link_module.PYMAVLINK_TYPES)
+    assert {mavlink2.mavlink_map[i].msgname for i in link_module.DECODED_BY_PYMAVLINK} == names
+
+
+def test_with_a_signing_key_unsigned_frames_are_left_to_pymavlinks_checks() -> None:
+    base = free_port_base(1)
+    link, _rec = _link(base, slow=False)
+    try:
+        link.conn.mav.signing.secret_key = bytes(range(32))
+        link.conn.mav.signing.allow_unsigned_callback = None  # refuse unsigned frames
+        _feed(link, base, _datagrams()[1:2])  # an unsigned LOCAL_POSITION_NED
+        assert link.local is None and link.counters.local_positions == 0
+        assert link.counters.bad >= 1
+    finally:
+        link.close()

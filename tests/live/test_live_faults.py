@@ -23,6 +23,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +43,7 @@ from live_harness import (
 from pymavlink import mavutil
 
 from gcs_ptpf.errors import StartupError
+from gcs_ptpf.live.runner import LiveRunner
 from sitl_mock.links import free_port_base
 
 pytestmark = pytest.mark.network
@@ -328,3 +330,12 @@ def test_widen_rho0_starts_and_keeps_the_widened_envelope() -> None:
     m = f.truth
     assert m["stop_reason"] == "mission complete"
     assert_guarantees(m, settled=False)
+
+
+def test_a_live_run_refuses_an_unbounded_acceleration_limit() -> None:
+    """No unbounded value is ever sent: a mission without a finite a_max cannot fly live."""
+    mission = paper(duration=1.0)
+    mission = replace(mission, law=replace(mission.law, controller=replace(
+        mission.law.controller, a_max=float("inf"))))
+    with pytest.raises(StartupError, match=r"controller\.a_max is inf"):
+        LiveRunner(mission, [])
