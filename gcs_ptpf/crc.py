@@ -3,7 +3,7 @@
 MAVLink checksums the packet from the byte after the magic through the end of the payload, then
 one more byte: the message's CRC_EXTRA (a hash of its field layout), so a packet decoded with
 the wrong layout fails the check. Reflected polynomial 0x8408, initial value 0xFFFF, no final
-xor. The scalar form rides on ``binascii`` (C); the table form
+xor. The scalar form is C (fastcrc, else a ``binascii`` identity); the table form
 ``crc = (crc >> 8) ^ T[(crc ^ byte) & 0xFF]`` is five numpy operations per byte position,
 applied to a whole column of same-length packets at once (the .tlog reader).
 """
@@ -35,15 +35,27 @@ def _rev16(x: int) -> int:
     return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
 
 
-def crc16(data: bytes | bytearray | memoryview, extra: int | None = None, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX of ``data`` continuing from ``crc``, then of the ``extra`` byte when given
-    (MAVLink's CRC_EXTRA).
+def crc16_hqx(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX of ``data`` from ``crc`` with the standard library only.
 
     ``binascii.crc_hqx`` (C) computes the unreflected CRC-CCITT; over the bit-reversed bytes,
-    from the bit-reversed start value and bit-reversed at the end, it is MCRF4XX: the speed of
-    C (about 1 us per frame) with no extra dependency."""
+    from the bit-reversed start value and bit-reversed at the end, it is MCRF4XX (~0.6 us a
+    frame)."""
+    return _rev16(binascii.crc_hqx(data.translate(_REV8), _rev16(crc)))
+
+
+try:  # fastcrc (Rust), which pymavlink itself depends on and prefers: ~0.2 us a frame
+    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+except ImportError:  # pragma: no cover - depends on the environment
+    _mcrf4xx = None
+_SCALAR = _mcrf4xx if _mcrf4xx is not None else crc16_hqx
+
+
+def crc16(data: bytes | bytearray | memoryview, extra: int | None = None, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX of ``data`` continuing from ``crc``, then of the ``extra`` byte when given
+    (MAVLink's CRC_EXTRA): fastcrc when installed, else :func:`crc16_hqx`; both are C."""
     buf = bytes(data) if extra is None else bytes(data) + bytes((extra,))
-    return _rev16(binascii.crc_hqx(buf.translate(_REV8), _rev16(crc)))
+    return int(_SCALAR(buf, crc))
 
 
 def crc16_columns(

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.generator.mavcrc import x25crc_slow
 
-from gcs_ptpf.crc import crc16
+from gcs_ptpf.crc import crc16, crc16_hqx
 from gcs_ptpf.mavlink.wire import (
     LOCAL_POSITION_NED,
     SET_POSITION_TARGET_LOCAL_NED,
@@ -27,6 +27,7 @@ def test_crc_check_value_and_reference() -> None:
     # CRC-16/MCRF4XX check value of "123456789" (the CRC catalogue's defining test)
     assert crc16(b"123456789") == 0x6F91
     assert crc16(b"") == 0xFFFF
+    assert crc16_hqx(b"123456789") == 0x6F91
     for data in (b"\x00", bytes(range(256))):
         assert crc16(data) == x25crc_slow(data).crc
 
@@ -35,6 +36,7 @@ def test_crc_check_value_and_reference() -> None:
 @given(data=st.binary(max_size=300), extra=st.integers(0, 255), split=st.integers(0, 300))
 def test_crc_equals_pymavlink_and_continues(data: bytes, extra: int, split: int) -> None:
     assert crc16(data, extra) == x25crc_slow(data + bytes((extra,))).crc
+    assert crc16_hqx(data) == x25crc_slow(data).crc  # the fallback without fastcrc
     head, tail = data[:split], data[split:]
     assert crc16(tail, crc=crc16(head)) == crc16(data)
 
