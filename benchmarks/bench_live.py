@@ -290,6 +290,7 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
         "core": pct(np.array(r.core_times[:k])), "tick": pct(np.array(r.tick_times[:k])),
         "decode": pct(np.array(r.decode[1:k])), "latency": pct(np.array(r.latencies)),
         "react": pct(te - newest), "spread": pct(newest - oldest),
+        "groups": pct(np.array(r.group_counts[:k]) * 1e-3),  # a count, not ms (pct scales 1e3)
         "floor": pct(fl[:, 1] - fl[:, 0]),
         "whole": pct(np.array(r.tick_times[1:k]) + np.array(r.decode[1:k])),
         "clean": {
@@ -328,9 +329,9 @@ def table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
             + (f"Runner: {args.baseline}. " if args.baseline else "")
             + "Milliseconds, p50 / p99; in brackets the same over the ticks clear of a machine freeze.\n\n")
     cols = ("| N | ticks (missed) | freezes in flight (ticks hit) | (a) core | (b) tick "
-            "| (b') decode per tick | (c) latency | (c') react | spread | (d) floor | (b)/(d) "
+            "| (b') decode per tick | (c) latency | (c') react | spread | groups | (d) floor | (b)/(d) "
             "| (b+b')/(d) |\n"
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n")
     lines = []
     for r in rows:
         c = r["clean"]
@@ -345,7 +346,8 @@ def table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
         st = r["stalls"]
         lines.append(f"| {r['n']} | {r['ticks']} ({r['missed']}) | {st['count']}, max {st['max_ms']:.0f} ms "
                      f"({r['stalled_ticks']}) | {f('core')} | {f('tick')} | {f('decode')} | {f('latency')} "
-                     f"| {f('react')} | {f('spread')} | {f('floor')} | {ratio('tick')} | {ratio('whole')} |")
+                     f"| {f('react')} | {f('spread')} | {r['groups']['p50']:.0f} / {r['groups']['p99']:.0f} "
+                     f"| {f('floor')} | {ratio('tick')} | {ratio('whole')} |")
     return head + cols + "\n".join(lines) + "\n"
 
 

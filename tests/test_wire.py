@@ -16,6 +16,7 @@ from gcs_ptpf.mavlink.wire import (
     SET_POSITION_TARGET_LOCAL_NED,
     Frame,
     decode_local_position_ned,
+    pack_accel_setpoint,
     pack_frame,
     split_datagram,
 )
@@ -54,6 +55,12 @@ def test_setpoint_frame_identical_to_pymavlink(seq: int, src: int, target: int, 
     ours = pack_frame(SET_POSITION_TARGET_LOCAL_NED, seq, src, 190, t, 0.0, 0.0, 0.0, 0.0, 0.0,
                       0.0, *acc, 0.0, 0.0, mask, target, 1, 1)
     assert ours == bytes(ref)
+    assert pack_accel_setpoint(seq, src, 190, target, t, 1, mask, *acc) == bytes(ref)
+
+
+def test_accel_setpoint_refuses_a_frame_that_would_be_trimmed() -> None:
+    with pytest.raises(ValueError, match="coordinate_frame 0"):
+        pack_accel_setpoint(0, 255, 190, 1, 0, 0, 3135, 0.0, 0.0, 0.0)
 
 
 def _local(mav: mavlink2.MAVLink, t: int, vals: list[float]) -> bytes:

@@ -151,6 +151,7 @@ class LiveRunner:
         self._phase = 0.0  # mission s: the tick grid's offset, locked to the telemetry
         self._phase_locked = False
         self.tick_times: list[float] = []
+        self.group_counts: list[int] = []  # per tick: groups of vehicles answered together
         self.latencies: list[float] = []
         self.core_times: list[float] = []
         self.status_cb: Callable[[LiveRunner, LawOutput | None, float], None] | None = None
@@ -498,6 +499,7 @@ class LiveRunner:
         used = seen.copy()
         tbl = self.latest
         deadline = close
+        groups = 0
         while True:
             due = self.clock.now() >= deadline or self.stopped()
             active = self._active.copy()
@@ -524,6 +526,7 @@ class LiveRunner:
                 self.latencies.extend((sent - received[ok]).tolist())
                 served[rows] = True
                 busy += time.perf_counter() - w0
+                groups += 1
             if due or not (active & ~served).any():
                 break
             wait = self.clock.wall_at(deadline) - time.monotonic()
@@ -545,6 +548,7 @@ class LiveRunner:
                 self.sessions[i].advance(now, 0.0)
         self.core_times.append(core)
         self.tick_times.append(busy)
+        self.group_counts.append(groups)
         assert rho1 is not None and rho2 is not None
         out = LawOutput(t_k, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, act, nonf, sat, norm)
         return out, P, Q, used, arrivals

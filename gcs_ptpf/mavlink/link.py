@@ -25,11 +25,10 @@ from gcs_ptpf.frames import Geodetic
 from gcs_ptpf.mavlink.modes import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, is_armed, mode_name
 from gcs_ptpf.mavlink.wire import (
     LOCAL_POSITION_NED,
-    SET_POSITION_TARGET_LOCAL_NED,
     Frame,
     decode_local_position_ned,
     msgid,
-    pack_frame,
+    pack_accel_setpoint,
     split_datagram,
 )
 
@@ -351,7 +350,10 @@ class VehicleLink:
         """Send a frame packed here with the link's sequence number, as ``mav.send`` does."""
         mav = self.conn.mav
         try:
-            self.conn.write(buf)
+            if self._pinned is not None:  # a udpin link answering its one vehicle: just send
+                self.conn.port.sendto(buf, self._pinned)
+            else:
+                self.conn.write(buf)
         except OSError:
             self.counters.send_errors += 1
             return
@@ -397,10 +399,9 @@ class VehicleLink:
             return
         # the loop's one message per vehicle and tick: packed by ``wire``, as pymavlink would
         ax, ay, az = accel_ned
-        self._write(pack_frame(
-            SET_POSITION_TARGET_LOCAL_NED, mav.seq, mav.srcSystem, mav.srcComponent,
-            time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az, 0.0, 0.0,
-            MASK_ACCEL_ONLY, self.sysid, 1, MAV_FRAME_LOCAL_NED))
+        self._write(pack_accel_setpoint(mav.seq, mav.srcSystem, mav.srcComponent, self.sysid,
+                                        time_boot_ms, MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY,
+                                        ax, ay, az))
 
     def send_command(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
         """COMMAND_LONG to the autopilot; the ACK lands in :attr:`acks`."""

@@ -119,6 +119,24 @@ def split_datagram(data: bytes) -> Iterator[Frame | bytes]:
         pos += size
 
 
+_SETPOINT = struct.Struct("<BBBBBBBHB" + SET_POSITION_TARGET_LOCAL_NED.packer.format[1:])
+_SETPOINT_EXTRA = bytes((SET_POSITION_TARGET_LOCAL_NED.crc_extra,))
+_SETPOINT_ID = SET_POSITION_TARGET_LOCAL_NED.msgid
+
+
+def pack_accel_setpoint(seq: int, sysid: int, compid: int, target_system: int, time_boot_ms: int,
+                        frame: int, type_mask: int, ax: float, ay: float, az: float) -> bytes:
+    """SET_POSITION_TARGET_LOCAL_NED with acceleration only (position, velocity, yaw zero):
+    :func:`pack_frame` in one ``struct`` call, for the loop's one message per vehicle and tick.
+    Its payload ends with ``coordinate_frame`` (>= 1), so nothing is trimmed."""
+    if frame < 1:
+        raise ValueError(f"coordinate_frame {frame}: a zero last byte would be trimmed, use pack_frame")
+    body = _SETPOINT.pack(MAGIC_V2, SET_POSITION_TARGET_LOCAL_NED.length, 0, 0, seq & 0xFF, sysid,
+                          compid, _SETPOINT_ID, 0, time_boot_ms & 0xFFFFFFFF, 0.0, 0.0, 0.0, 0.0,
+                          0.0, 0.0, ax, ay, az, 0.0, 0.0, type_mask, target_system, 1, frame)
+    return body + _CRC.pack(crc16(body[1:] + _SETPOINT_EXTRA))
+
+
 def decode_local_position_ned(payload: bytes) -> tuple[int, tuple[float, float, float],
                                                        tuple[float, float, float]]:
     """time_boot_ms, (x, y, z), (vx, vy, vz) of a full-length LOCAL_POSITION_NED payload."""
