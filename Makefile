@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_core.py
 	$(BIN)/python benchmarks/bench_tlog.py
 	$(BIN)/python benchmarks/bench_mock.py --quick
+	$(BIN)/python benchmarks/bench_link.py
 	$(BIN)/python benchmarks/bench_live.py
 
 clean:
