@@ -62,6 +62,8 @@ SWEEP = 0.05
 PHASE_TARGET = 0.5
 #: at most this many periods of grid shift per tick (mission time within 2 % of the clock's rate)
 PHASE_STEP = 0.02
+#: wall s a tick waits, after a vehicle's sample, for others arriving with it (latency bound)
+GATHER = 0.001
 F32_MAX = float(np.finfo(np.float32).max)
 
 TruthSource = Callable[[], tuple[float, NDArray[np.float64], NDArray[np.float64]]]
@@ -504,6 +506,14 @@ class LiveRunner:
             due = self.clock.now() >= deadline or self.stopped()
             active = self._active.copy()
             todo = (active & ~served) if due else (self._fresh(seen) & ~served)
+            if todo.any() and not due and (active & ~served & ~todo).any():
+                # Others are still to come: give them GATHER s after the first of these
+                # samples, so that samples arriving together are answered as one group (each
+                # group has a fixed cost; see docs/live-loop.md).
+                hold = float(tbl.received[todo].min()) + GATHER - time.monotonic()
+                if hold > 0:
+                    self.pump(min(hold, self.clock.wall_at(deadline) - time.monotonic()))
+                    continue
             if todo.any():
                 w0 = time.perf_counter()
                 rows = np.flatnonzero(todo)
