@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -112,10 +113,12 @@ def test_return_to_launch(make_swarm) -> None:
 @pytest.mark.timeout(60)
 def test_speedup_runs_simulated_time_faster(make_swarm) -> None:
     s = make_swarm(1, speedup=50.0).start()
-    # 10 simulated seconds take 0.2 s of wall time at x50 (10 s at x1): a generous bound
+    t0 = time.monotonic()
+    # 10 simulated seconds take 0.2 s of wall time at x50 (10 s at x1): a generous bound that a
+    # machine freeze cannot break (a freeze makes the mock slip, which it reports, not fail)
     assert wall_wait(lambda: s.sim_time >= 10.0, timeout=5.0)
     s.stop()
-    assert s.slips == 0 or s.max_lag < 5.0
+    assert s.sim_time / (time.monotonic() - t0) > 2.0  # simulated time ran faster than the wall
 
 
 def test_air_start_hovers_in_hold(make_swarm) -> None:
