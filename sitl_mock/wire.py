@@ -14,16 +14,11 @@ fast path and pymavlink share that sequence counter) and one pymavlink parser pe
 
 from __future__ import annotations
 
-import struct
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from gcs_ptpf.crc import crc16
-from gcs_ptpf.mavlink.wire import MAGIC_V2, MessageSpec, pack_frame, spec
-
-CRC = struct.Struct("<H")
-
+from gcs_ptpf.mavlink.wire import MAGIC_V2, Frame, MessageSpec, pack_frame, spec, split_datagram
 
 LOCAL_POSITION_NED = spec(mavlink2.MAVLink_local_position_ned_message)
 HEARTBEAT = spec(mavlink2.MAVLink_heartbeat_message)
@@ -90,25 +85,22 @@ class SetpointFields(NamedTuple):
 
 
 _SP = SET_POSITION_TARGET_LOCAL_NED
-_SP_ZERO = b"\0" * _SP.length
+_SP_ID = _SP.msgid.to_bytes(3, "little")
 
 
 def fast_setpoint(buf: bytes) -> SetpointFields | None:
     """Decode ``buf`` if it is exactly one valid, unsigned MAVLink 2 frame of id 84, else None.
 
+    Framing and CRC are the ground station's (:func:`gcs_ptpf.mavlink.wire.split_datagram`).
     None means "not handled here": the caller feeds the datagram to pymavlink's parser, which
     also classifies and counts anything malformed.
     """
-    n = len(buf)
-    if n < 12 or buf[0] != MAGIC_V2 or buf[7] != 84 or buf[8] != 0 or buf[9] != 0:
+    if len(buf) < 12 or buf[0] != MAGIC_V2 or buf[7:10] != _SP_ID:  # cheap: most are not
         return None
-    plen = buf[1]
-    if buf[2] != 0 or n != plen + 12 or plen > _SP.length or plen == 0:
+    f = next(split_datagram(buf), None)
+    if not isinstance(f, Frame) or len(f.raw) != len(buf) or buf[1] == 0:
         return None
-    if crc16(buf[1 : 10 + plen], _SP.crc_extra) != CRC.unpack_from(buf, 10 + plen)[0]:
-        return None
-    payload = buf[10 : 10 + plen] + _SP_ZERO[plen:]
-    return SetpointFields(buf[5], buf[6], *_SP.packer.unpack(payload))
+    return SetpointFields(f.sysid, f.compid, *_SP.packer.unpack(f.payload))
 
 
 def setpoint_from_message(msg: Any) -> SetpointFields:
