@@ -46,8 +46,12 @@ def worker(quick: bool) -> dict:
         cfg = replace(base.law, graph=Graph.chain(n),
                       delta=np.arange(1, n + 1)[:, None] * np.array([4.0, 0, 0]),
                       gamma=np.tile([0.0, 1.0, 0.0], (n, 1)))
-        for m in (2, 20):
-            law = FormationLaw(cfg)
+        for m, veh in ((2, True), (2, False), (20, True)):
+            # vehicle-vehicle avoidance on (the default) and, for the same placement, off:
+            # its cost, measured in the same run (docs/separation.md)
+            law = FormationLaw(cfg if veh else replace(
+                cfg, avoidance=replace(cfg.avoidance, vehicles=False)))
+            rng = np.random.default_rng(n * 100 + m)  # the same placement with and without
             law.start(0.0)
             P = cfg.delta + rng.uniform(0, 5, (n, 3)) + np.array([0, 0, 3.0])
             Q = rng.normal(0, 1, (n, 3))
@@ -73,7 +77,8 @@ def worker(quick: bool) -> dict:
                     law.step(k * h, P, Q, field.at(k * h))
                 blocks.append((time.perf_counter() - t0) / reps * 1e6)
             steady = float(np.median(blocks))
-            out["step_us"][f"N={n},M={m}"] = f"{first:.0f} / {steady:.0f}"
+            out["step_us"][f"N={n},M={m}" + ("" if veh else ", no vehicle avoidance")] = \
+                f"{first:.0f} / {steady:.0f}"
     for name in ("paper", "paper_intent", "paper_flight", "field_lawnmower"):
         mission = load_mission(ROOT / "mission_configs" / f"{name}.toml")
         simulate(mission, duration=0.5, record=False)  # warm-up

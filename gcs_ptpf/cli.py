@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("gcs_ptpf.live.demo", "fly the flyable paper mission against bundled mock vehicles"),
     "replay": ("gcs_ptpf.replay", "re-run the controller on a .tlog, or summarise it"),
     "playback": ("gcs_ptpf.tlog.playback", "serve a .tlog's telemetry on UDP as if live"),
+    "identify": ("gcs_ptpf.identify_command", "fit each vehicle's response to acceleration setpoints"),
 }
 
 

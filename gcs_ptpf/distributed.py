@@ -12,6 +12,14 @@ that does not decode, is from the wrong agent, or is older than what is held is 
 counted. If a neighbour's message for the previous tick is missing when a tick is due, the agent
 waits up to ``timeout`` and then steps with the newest message it has (its age is reported): a
 late neighbour degrades the estimate, it does not stop the vehicle.
+
+Vehicle-vehicle avoidance needs the other vehicles' states, not only the in-neighbours' filters:
+each agent also publishes its own mission-frame position and velocity on
+``<prefix>/state/<agent>`` (``int64 tick, uint32 agent, 6 x float64`` = 60 bytes,
+:func:`encode_state`) as soon as it has its tick-``k`` sample, before it steps, and steps with
+every other agent's tick-``k`` state (waiting up to ``timeout``, then with the newest held; an
+agent never heard from is not avoided). With every state of the tick the command is the
+vectorised law's to 1e-12 (tests/test_distributed.py).
 """
 
 from __future__ import annotations
@@ -26,9 +34,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.core.filters import FilterMessage
-from gcs_ptpf.core.law import AgentLaw, LawOutput, Obstacles
+from gcs_ptpf.core.law import AgentLaw, LawOutput, Obstacles, StateMessage
 
 WIRE = struct.Struct("<qI12d")
+STATE_WIRE = struct.Struct("<qI6d")
 #: messages kept per in-neighbour (a neighbour may publish tick k before this agent steps k - 1)
 HISTORY = 4
 
@@ -47,6 +56,23 @@ def decode(payload: bytes) -> tuple[int, int, FilterMessage]:
     if not np.all(np.isfinite(data)):
         raise ValueError("filter message has non-finite values")
     return tick, agent, FilterMessage(data)
+
+
+def encode_state(tick: int, agent: int, state: StateMessage) -> bytes:
+    """One agent's position and velocity for one tick, as published."""
+    return STATE_WIRE.pack(tick, agent, *np.asarray(state.position, dtype=float).ravel(),
+                           *np.asarray(state.velocity, dtype=float).ravel())
+
+
+def decode_state(payload: bytes) -> tuple[int, int, StateMessage]:
+    """Inverse of :func:`encode_state`; ``ValueError`` for a wrong size or non-finite values."""
+    if len(payload) != STATE_WIRE.size:
+        raise ValueError(f"state message must be {STATE_WIRE.size} bytes, got {len(payload)}")
+    tick, agent, *vals = STATE_WIRE.unpack(payload)
+    data = np.array(vals)
+    if not np.all(np.isfinite(data)):
+        raise ValueError("state message has non-finite values")
+    return tick, agent, StateMessage(data[:3].copy(), data[3:].copy())
 
 
 def loopback_config(listen_port: int | None = None, connect_ports: tuple[int, ...] = ()) -> Any:
@@ -73,17 +99,74 @@ class ZenohAgent:
     timeout: float = 1.0
     dropped: int = 0
     _inbox: dict[int, dict[int, FilterMessage]] = field(default_factory=dict)  # agent -> tick -> msg
+    _states: dict[int, dict[int, StateMessage]] = field(default_factory=dict)  # agent -> tick -> state
     _lock: threading.Condition = field(default_factory=threading.Condition)
     _subs: list[Any] = field(default_factory=list)
+    _published: int = -(2**62)
 
     def __post_init__(self) -> None:
         self.index = self.law.index
         self._pub = self.session.declare_publisher(self.key(self.index))
         for j in self.law.in_neighbours:
             self._subs.append(self.session.declare_subscriber(self.key(j), self._receive))
+        av = self.law.config.avoidance
+        self.others = ([j for j in range(self.law.config.count) if j != self.index]
+                       if av is not None and av.vehicles else [])
+        self._state_pub = self.session.declare_publisher(self.state_key(self.index))
+        for j in self.others:
+            self._subs.append(self.session.declare_subscriber(self.state_key(j), self._receive_state))
 
     def key(self, agent: int) -> str:
         return f"{self.prefix}/filter/{agent + 1}"
+
+    def state_key(self, agent: int) -> str:
+        return f"{self.prefix}/state/{agent + 1}"
+
+    def _receive_state(self, sample: Any) -> None:
+        try:
+            tick, agent, msg = decode_state(bytes(sample.payload.to_bytes()))
+        except ValueError:
+            self.dropped += 1
+            return
+        if agent == self.index or not 0 <= agent < self.law.config.count:
+            self.dropped += 1
+            return
+        with self._lock:
+            held = self._states.setdefault(agent, {})
+            if tick in held or (held and tick < min(held)):
+                self.dropped += 1
+                return
+            held[tick] = msg
+            for old in sorted(held)[:-HISTORY]:
+                del held[old]
+            self._lock.notify_all()
+
+    def publish_state(self, tick: int, P: NDArray[np.float64], Q: NDArray[np.float64]) -> None:
+        """Publish this agent's tick-``tick`` state (once; :meth:`step` does it if not done)."""
+        if tick != self._published:
+            self._state_pub.put(encode_state(tick, self.index, StateMessage(np.asarray(P, dtype=float),
+                                                                             np.asarray(Q, dtype=float))))
+            self._published = tick
+
+    def _states_for(self, tick: int) -> dict[int, StateMessage]:
+        """Every other agent's state of ``tick`` (waiting up to ``timeout``), else its newest
+        older one; agents never heard from are left out."""
+        if not self.others:
+            return {}
+        deadline = time.monotonic() + self.timeout
+        with self._lock:
+            while True:
+                ready = all(tick in self._states.get(j, {}) for j in self.others)
+                left = deadline - time.monotonic()
+                if ready or left <= 0:
+                    break
+                self._lock.wait(left)
+            out: dict[int, StateMessage] = {}
+            for j in self.others:
+                usable = [k for k in self._states.get(j, {}) if k <= tick]
+                if usable:
+                    out[j] = self._states[j][max(usable)]
+        return out
 
     def _receive(self, sample: Any) -> None:
         try:
@@ -137,8 +220,10 @@ class ZenohAgent:
 
         Returns the output and how many ticks old the oldest neighbour message used was.
         """
+        self.publish_state(tick, P, Q)
         msgs, lag = self._messages_for(tick - 1)
-        out, mine = self.law.step(t, P, Q, msgs, obstacles)
+        states = self._states_for(tick)
+        out, mine = self.law.step(t, P, Q, msgs, obstacles, states)
         self._pub.put(encode(tick, self.index, mine))
         return out, lag
 
@@ -146,3 +231,4 @@ class ZenohAgent:
         for s in self._subs:
             s.undeclare()
         self._pub.undeclare()
+        self._state_pub.undeclare()

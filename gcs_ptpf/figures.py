@@ -69,7 +69,7 @@ BAND_STYLE: dict[str, Any] = {"color": "0.6", "alpha": 0.35, "lw": 0}
 #: the figure files :func:`save_all` writes, in order (ablation only when given)
 FIGURE_NAMES = (
     "tracks_3d", "top_view", "position_errors", "normalised_errors", "obstacle_distances",
-    "velocities", "accelerations", "ablation_errors",
+    "vehicle_separation", "velocities", "accelerations", "ablation_errors",
 )
 
 
@@ -531,6 +531,67 @@ def obstacle_distances(traj: Trajectory, *, title: str = "") -> Figure:
     return fig
 
 
+def vehicle_separation(traj: Trajectory, *, separation: float = 1.5, vehicle_radius: float = 0.5,
+                       airborne_height: float = -math.inf, title: str = "") -> Figure:
+    """Vehicle-vehicle distances: the closest pair's centre distance over time (and each drawn
+    vehicle's nearest neighbour), with ``separation`` and the collision distance ``2 radius``.
+
+    Pairs count as the metrics count them (docs/separation.md): both vehicles at or above
+    ``airborne_height``. Log scale, like the obstacle distances.
+    """
+    fig = _figure(9.5, 4.2)
+    _title(fig, "vehicle-vehicle separation", title)
+    if traj.t.size == 0:
+        return _note(fig, "no samples recorded")
+    if traj.count < 2:
+        return _note(fig, "one vehicle: no pairs")
+    tr, plan = _prepare(traj)
+    near = _shared("nearest", tr, lambda t: _nearest(t, airborne_height))
+    ax = fig.subplots(1, 1)
+    _series(ax, plan, tr.t, near)
+    closest = near.min(axis=1)
+    finite = np.isfinite(closest)
+    ax.plot(tr.t, np.where(finite, closest, np.nan), color="black", lw=1.6)
+    ax.axhline(separation, **SAFETY_STYLE)
+    ax.axhline(2.0 * vehicle_radius, **RADIUS_STYLE)
+    ax.set_yscale("log")
+    vals = closest[finite]
+    lo = min(float(vals.min()) if vals.size else separation, 2.0 * vehicle_radius)
+    hi = max(float(np.nanmax(np.where(np.isfinite(near), near, np.nan))) if vals.size else 1.0,
+             separation)
+    ax.set_ylim(max(lo * 0.6, 1e-2), hi * 1.6)
+    ax.set_ylabel("centre distance (m)")
+    if vals.size:
+        k = int(np.nanargmin(np.where(finite, closest, np.inf)))
+        i = int(np.argmin(_finite(near[k], np.inf)))
+        d = np.linalg.norm(tr.P[k] - tr.P[k, i], axis=1)
+        d[i] = np.inf
+        j = int(np.argmin(_finite(d, np.inf)))
+        nums = _numbers(tr)
+        ax.set_title(f"closest pair: UAVs {nums[min(i, j)]} and {nums[max(i, j)]}, "
+                     f"{closest[k]:.2f} m at t = {tr.t[k]:.1f} s", fontsize=10)
+    ax.grid(alpha=0.3, which="both")
+    _time_axis(ax)
+    _legend(fig, [(_line({"color": "black", "lw": 1.6}), "closest pair"),
+                  (_line(SAFETY_STYLE), f"separation {separation:g} m"),
+                  (_line(RADIUS_STYLE), f"2 radius {2 * vehicle_radius:g} m (collision)")], plan)
+    return fig
+
+
+def _nearest(traj: Trajectory, airborne_height: float) -> NDArray[np.float64]:
+    """(K, N) distance of each vehicle to its nearest airborne neighbour (inf: none)."""
+    from gcs_ptpf.core.separation import nearest_neighbour
+
+    k, n = traj.P.shape[0], traj.P.shape[1]
+    out = np.full((k, n), np.inf)
+    ids = np.arange(n, dtype=np.int64)
+    for s in range(k):
+        P = np.ascontiguousarray(traj.P[s], dtype=float)
+        grp = np.where(P[:, 2] >= airborne_height, 0, -1 - ids).astype(np.int64)
+        out[s] = nearest_neighbour(P, grp, np.inf if n <= 200 else 10.0)
+    return out
+
+
 def velocities(traj: Trajectory, *, title: str = "") -> Figure:
     """Fig. 10: velocities per axis with the reference velocity ``dP_d/dt``."""
     fig = _figure(9.5, 8.0)
@@ -636,6 +697,9 @@ def save_all(
     ablation: Trajectory | None = None,
     prefix: str = "",
     title: str = "",
+    separation: float = 1.5,
+    vehicle_radius: float = 0.5,
+    airborne_height: float = -math.inf,
 ) -> list[Path]:
     """Render every figure of ``trajectory`` (and the ablation comparison) as PNGs in ``out_dir``.
 
@@ -650,6 +714,9 @@ def save_all(
         ("position_errors", lambda: position_errors(trajectory, title=title)),
         ("normalised_errors", lambda: normalised_errors(trajectory, title=title)),
         ("obstacle_distances", lambda: obstacle_distances(trajectory, title=title)),
+        ("vehicle_separation", lambda: vehicle_separation(
+            trajectory, separation=separation, vehicle_radius=vehicle_radius,
+            airborne_height=airborne_height, title=title)),
         ("velocities", lambda: velocities(trajectory, title=title)),
         ("accelerations", lambda: accelerations(trajectory, a_max=a_max, title=title)),
     ]

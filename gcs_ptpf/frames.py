@@ -199,6 +199,11 @@ class VehicleFrames:
         """Mission-frame vectors (k, 3) of the vehicles ``rows`` to their local NED."""
         return np.einsum("nij,nj->ni", self._to_local[rows], enu)
 
+    def rows_position_to_local(self, rows: NDArray[np.int64],
+                               enu: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Mission-frame positions (k, 3) of the vehicles ``rows`` to their local NED."""
+        return np.einsum("nij,nj->ni", self._to_local[rows], enu - self.offsets[rows])
+
     def subset_rows(self, rows: NDArray[np.int64]) -> VehicleFrames:
         """The frames of the vehicles ``rows``, as a set of ``len(rows)``."""
         return VehicleFrames(self.rotations[rows], self.offsets[rows])

@@ -14,8 +14,10 @@ vehicle-obstacle distance below the radius); and a ``verdict`` block of the guar
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +27,7 @@ from numpy.typing import NDArray
 
 from gcs_ptpf.core.controller import row_norms
 from gcs_ptpf.core.jit import choose, kernel
+from gcs_ptpf.core.separation import BRUTE_PAIRS, separation_kernel
 
 AXES = ("x", "y", "z")
 
@@ -64,6 +67,40 @@ def metrics_kernel(
         collisions += np.where(d < radii.reshape(1, m), 1, 0)
 
 
+@kernel
+def oscillation_kernel(t: float, u: NDArray, u_last: NDArray, a_max: float, t_settle: float,
+                       osc: NDArray) -> None:
+    """Fold one tick's commands into the oscillation counts ``osc`` (3, N), in place.
+
+    After the last settling time ``t_settle``: ``osc[0]`` ticks, ``osc[1]`` ticks with
+    ``|u| >= 0.95 a_max`` (a limit cycle saturates), ``osc[2]`` the sum of ``|u - u_last|^2``
+    (the chatter: divide by ticks and dt^2 for the mean squared jerk). ``u_last`` becomes ``u``.
+    """
+    if t >= t_settle:
+        un = np.sqrt((u * u).sum(axis=1))
+        du = u - u_last
+        osc[0] += 1.0
+        osc[1] += np.where(un >= 0.95 * a_max, 1.0, 0.0)
+        osc[2] += (du * du).sum(axis=1)
+    u_last[:] = u
+
+
+#: saturated share of the ticks after settling above which the verdict fails (a limit cycle)
+SATURATION_LIMIT = 0.05
+
+
+def oscillation_summary(osc: NDArray[np.float64], dt: float) -> dict[str, Any]:
+    """``saturated_fraction`` and ``chatter_rms_jerk`` (m/s^3) from :func:`oscillation_kernel`'s counts."""
+    ticks = float(osc[0].sum())
+    if ticks <= 0 or not dt > 0:
+        return {"saturated_fraction": None, "chatter_rms_jerk": None, "settled_ticks": 0}
+    return {
+        "saturated_fraction": float(osc[1].sum() / ticks),
+        "chatter_rms_jerk": float(math.sqrt(osc[2].sum() / ticks) / dt),
+        "settled_ticks": int(ticks),
+    }
+
+
 @dataclass
 class MetricsAccumulator:
     """Running maxima and counts over a run; :meth:`update` once per control sample."""
@@ -79,9 +116,17 @@ class MetricsAccumulator:
     samples: int = 0
     t_first: float = math.nan
     t_last: float = math.nan
+    # vehicle-vehicle separation (docs/separation.md): the mission's vehicles.radius,
+    # .separation, .airborne_height; groups (N,) of vehicles that see each other (None: one)
+    vehicle_radius: float = 0.5
+    separation: float = 1.5
+    airborne_height: float = -math.inf
+    groups: NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         n, m = self.delta.shape[0], self.radii.shape[0]
+        self.sep = SeparationAccumulator(n, self.vehicle_radius, self.separation,
+                                         self.airborne_height, self.groups)
         self.max_xi1 = np.zeros((n, 3))
         self.max_xi2 = np.zeros((n, 3))
         self.violations1 = np.zeros((n, 3), dtype=np.int64)
@@ -97,6 +142,10 @@ class MetricsAccumulator:
         self._since = np.zeros((n, m))
         self.intervals: list[dict[str, Any]] = []
         self.active_samples = np.zeros((n, m), dtype=np.int64)
+        self.vehicle_samples = np.zeros(n, dtype=np.int64)  # samples each vehicle was judged on
+        self.osc = np.zeros((3, n))  # oscillation counts (oscillation_kernel)
+        self.u_last = np.zeros((n, 3))
+        self.dt = math.nan  # control period, for the chatter figure (set by the driver)
         if self.vehicle_numbers is None:
             self.vehicle_numbers = list(range(1, n + 1))
         if self.radii.size == 0 or m == 0:
@@ -120,13 +169,24 @@ class MetricsAccumulator:
         saturated: NDArray[np.bool_] | None = None,
         nonfinite: NDArray[np.bool_] | None = None,
         raw_norm: NDArray[np.float64] | None = None,
+        active: NDArray[np.bool_] | None = None,
     ) -> None:
-        """Fold one sample in. States are (N, 3) in the mission frame."""
+        """Fold one sample in. States are (N, 3) in the mission frame.
+
+        ``active`` (N,): only these vehicles are judged by this sample (a vehicle out of the
+        loop, lost or on hold, is not scored on a frozen or abandoned state); default all."""
         if self.samples == 0:
             self.t_first = t
         self.t_last = t
         self.samples += 1
         obs = self._no_obstacles if obstacle_positions is None else obstacle_positions
+        self.sep.update(t, P, active)
+        if active is not None and not active.all():
+            self._update_rows(np.flatnonzero(active), t, P, Q, q1, v, rho1, rho2, P_d, u, obs,
+                              avoid_active, saturated, nonfinite, raw_norm)
+            return
+        self.vehicle_samples += 1
+        self._oscillation(t, u)
         choose(metrics_kernel, P.shape[0])(
             t, P, Q, q1, v, rho1, rho2, P_d, u, self.delta, self.gamma, self.settling_time, obs,
             self.radii, self.max_xi1, self.max_xi2, self.violations1, self.violations2,
@@ -150,6 +210,62 @@ class MetricsAccumulator:
                             self._close_interval(int(i), int(b), t)
                     self._active = avoid_active.copy()
 
+    def _update_rows(self, idx: NDArray[np.int64], t: float, P: NDArray, Q: NDArray, q1: NDArray,
+                     v: NDArray, rho1: NDArray, rho2: NDArray, P_d: NDArray, u: NDArray,
+                     obs: NDArray, avoid_active: NDArray[np.bool_] | None,
+                     saturated: NDArray[np.bool_] | None, nonfinite: NDArray[np.bool_] | None,
+                     raw_norm: NDArray[np.float64] | None) -> None:
+        """:meth:`update` for the vehicles ``idx`` only (the others' maxima and counts stay)."""
+        self.vehicle_samples[idx] += 1
+        if idx.size:
+            osc, ul = np.ascontiguousarray(self.osc[:, idx]), np.ascontiguousarray(self.u_last[idx])
+            self._oscillation(t, np.ascontiguousarray(u[idx]), osc, ul)
+            self.osc[:, idx], self.u_last[idx] = osc, ul
+        if avoid_active is not None and avoid_active.size and self.track_intervals:
+            # an out vehicle's open avoidance intervals close where it left
+            gone = np.setdiff1d(np.arange(self.delta.shape[0]), idx)
+            for i, b in np.argwhere(self._active[gone]):
+                self._close_interval(int(gone[i]), int(b), t)
+                self._active[gone[i], b] = False
+        if idx.size == 0:
+            return
+        sub = [a[idx] for a in (self.max_xi1, self.max_xi2, self.violations1, self.violations2,
+                                self.final_error, self.min_distance, self.collisions, self.peak_accel)]
+        choose(metrics_kernel, idx.size)(
+            t, np.ascontiguousarray(P[idx]), np.ascontiguousarray(Q[idx]), np.ascontiguousarray(q1[idx]),
+            np.ascontiguousarray(v[idx]), rho1, rho2, P_d, np.ascontiguousarray(u[idx]),
+            self.delta[idx], self.gamma[idx], self.settling_time, obs, self.radii, *sub)
+        (self.max_xi1[idx], self.max_xi2[idx], self.violations1[idx], self.violations2[idx],
+         self.final_error[idx], self.min_distance[idx], self.collisions[idx], self.peak_accel[idx]) = sub
+        if raw_norm is not None:
+            self.raw_peak[idx] = np.maximum(self.raw_peak[idx], raw_norm[idx])
+        if saturated is not None and saturated.size:
+            self.saturated[idx] += saturated[idx]
+        if nonfinite is not None and nonfinite.size:
+            self.nonfinite[idx] += nonfinite[idx]
+        if avoid_active is not None and avoid_active.size:
+            self.active_samples[idx] += avoid_active[idx]
+            if self.track_intervals:
+                for i, b in np.argwhere(avoid_active[idx] != self._active[idx]):
+                    r = int(idx[i])
+                    if avoid_active[r, b]:
+                        self._since[r, b] = t
+                    else:
+                        self._close_interval(r, int(b), t)
+                    self._active[r, b] = avoid_active[r, b]
+
+    def _oscillation(self, t: float, u: NDArray, osc: NDArray | None = None,
+                     u_last: NDArray | None = None) -> None:
+        if not math.isnan(self.t_last_u) and math.isnan(self.dt):
+            self.dt = t - self.t_last_u
+        self.t_last_u = t
+        o = self.osc if osc is None else osc
+        ul = self.u_last if u_last is None else u_last
+        choose(oscillation_kernel, u.shape[0])(t, np.ascontiguousarray(u, dtype=float), ul,
+                                               self.a_max, float(self.settling_time.max()), o)
+
+    t_last_u: float = math.nan
+
     def fold_activity(self, ts: NDArray[np.float64], hist: NDArray[np.bool_]) -> None:
         """Fold a block of per-sample active-pair flags (K, N, M) into the intervals."""
         prev = np.concatenate([self._active[None], hist[:-1]], axis=0)
@@ -168,8 +284,11 @@ class MetricsAccumulator:
              "start": float(self._since[i, b]), "end": float(t)}
         )
 
-    def result(self) -> dict[str, Any]:
-        """The metrics as a JSON-ready dict (see module doc)."""
+    def result(self, completed: NDArray[np.bool_] | None = None) -> dict[str, Any]:
+        """The metrics as a JSON-ready dict (see module doc).
+
+        ``completed`` (N,): the vehicles that flew the whole run (default all); settling is
+        judged on those only (a vehicle lost before its settling time never had to settle)."""
         if self.track_intervals:
             for i, b in np.argwhere(self._active):
                 self._close_interval(int(i), int(b), self.t_last)
@@ -189,7 +308,11 @@ class MetricsAccumulator:
                 "raw_peak_accel": _num(self.raw_peak[i]),
                 "violations": int(self.violations1[i].sum() + self.violations2[i].sum()),
                 "saturated_samples": int(self.saturated[i]),
+                "saturated_fraction": (float(self.osc[1, i] / self.osc[0, i]) if self.osc[0, i] > 0
+                                       else None),
                 "nonfinite_commands": int(self.nonfinite[i]),
+                "samples": int(self.vehicle_samples[i]),
+                "min_separation": _num(self.sep.near[i]),
                 "obstacles": [
                     {"obstacle": b + 1, "min_distance": _num(self.min_distance[i, b]),
                      "radius": _num(self.radii[b]), "collision_samples": int(self.collisions[i, b]),
@@ -197,11 +320,14 @@ class MetricsAccumulator:
                     for b in range(m)
                 ],
             })
-        settled = bool(np.all(np.isfinite(self.final_error)))
-        final_ok = settled and bool(np.all(self.final_error < self.rho_inf))
+        done = np.ones(n, dtype=bool) if completed is None else np.asarray(completed, dtype=bool)
+        fe = self.final_error[done]
+        settled = bool(done.any()) and bool(np.all(np.isfinite(fe)))
+        final_ok = settled and bool(np.all(fe < self.rho_inf))
         violations = int(self.violations1.sum() + self.violations2.sum())
         collisions = int(self.collisions.sum())
         peak = float(self.peak_accel.max()) if n else 0.0
+        sep = self.sep.result(self.vehicle_numbers)
         return {
             "samples": self.samples,
             "t_start": _num(self.t_first),
@@ -211,19 +337,79 @@ class MetricsAccumulator:
             "violations_position": int(self.violations1.sum()),
             "violations_velocity": int(self.violations2.sum()),
             "collisions": collisions,
+            **sep,
             "avoidance_intervals": self.intervals,
             "max_xi1": _num(self.max_xi1.max()) if n else None,
             "max_xi2": _num(self.max_xi2.max()) if n else None,
             "peak_accel": _num(peak),
             "raw_peak_accel": _num(float(self.raw_peak.max()) if n else 0.0),
+            **(osc := oscillation_summary(self.osc, self.dt)),
             "verdict": {
+                "not_oscillating": (osc["saturated_fraction"] is None
+                                    or osc["saturated_fraction"] <= SATURATION_LIMIT),
                 "envelopes_held": violations == 0,
                 "settled_within_rho_inf": final_ok,
                 "settling_reached": settled,
-                "collision_free": collisions == 0,
+                "collision_free": collisions == 0 and sep["vehicle_collisions"] == 0,
                 "within_a_max": bool(peak <= self.a_max * (1 + 1e-9)) if math.isfinite(self.a_max) else True,
                 "all_finite": int(self.nonfinite.sum()) == 0,
             },
+        }
+
+
+def separation_settings(mission: Any) -> dict[str, float]:
+    """The :class:`MetricsAccumulator` separation keywords of a mission (its ``vehicles.radius``,
+    ``.separation`` and ``.airborne_height``)."""
+    v = mission.vehicles
+    return {"vehicle_radius": v.radius, "separation": v.separation,
+            "airborne_height": v.airborne_height}
+
+
+class SeparationAccumulator:
+    """Vehicle-vehicle distances over a run (:func:`~gcs_ptpf.core.separation.separation_kernel`).
+
+    A pair is judged on a sample when both vehicles are judged and at or above
+    ``airborne_height`` (vehicles standing on the ground before take-off are where the operator
+    put them, not where the law flew them). Up to :data:`BRUTE_PAIRS` pairs the minimum is exact;
+    above (N > 200) pairs farther than ``max(4 separation, 10 m)`` are not looked at, so a
+    minimum above that is reported as None.
+    """
+
+    def __init__(self, n: int, radius: float, separation: float, airborne_height: float,
+                 groups: NDArray[np.int64] | None = None) -> None:
+        self.n = n
+        self.radius = float(radius)
+        self.separation = float(separation)
+        self.groups = (np.zeros(n, dtype=np.int64) if groups is None
+                       else np.ascontiguousarray(groups, dtype=np.int64))
+        reach = math.inf if n * n <= BRUTE_PAIRS else max(4.0 * separation, 10.0)
+        self.near = np.full(n, np.inf)
+        # [min separation, its time, airborne height, separation, collision distance, reach]
+        self.f = np.array([np.inf, np.nan, airborne_height, separation, 2.0 * radius, reach])
+        self.i = np.array([-1, -1, 0, 0], dtype=np.int64)  # [row a, row b, violations, collisions]
+        self._all = np.ones(n, dtype=np.bool_)
+
+    def update(self, t: float, P: NDArray[np.float64], judged: NDArray[np.bool_] | None = None) -> None:
+        jm = self._all if judged is None else np.ascontiguousarray(judged, dtype=np.bool_)
+        choose(separation_kernel, self.n)(float(t), np.ascontiguousarray(P, dtype=float),
+                                          self.groups, jm, self.near, self.f, self.i)
+
+    def result(self, numbers: list[int] | None = None) -> dict[str, Any]:
+        """``min_separation`` (m; None: no pair judged), ``min_separation_pair`` (vehicle
+        numbers), ``min_separation_t``, ``separation_violations`` and ``vehicle_collisions``
+        (samples x pairs below ``separation`` / below 2 radius), ``separation``, ``vehicle_radius``."""
+        num = numbers if numbers is not None else list(range(1, self.n + 1))
+        a, b = int(self.i[0]), int(self.i[1])
+        seen = a >= 0
+        return {
+            "min_separation": _num(self.f[0]) if seen else None,
+            "min_separation_pair": [num[a], num[b]] if seen else None,
+            "min_separation_t": _num(self.f[1]) if seen else None,
+            "separation_violations": int(self.i[2]),
+            "vehicle_collisions": int(self.i[3]),
+            "separation": self.separation,
+            "vehicle_radius": self.radius,
+            "airborne_height": _num(self.f[2]),
         }
 
 
@@ -237,7 +423,20 @@ def _axes(a: NDArray[np.float64]) -> dict[str, float | None]:
 
 
 def write_metrics(metrics: dict[str, Any], path: str | Path) -> Path:
+    """Write ``metrics`` as JSON, atomically (a temporary file renamed over ``path``): a
+    reader, or a run killed meanwhile, never leaves half a file."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    text = json.dumps(metrics, indent=2, allow_nan=False) + "\n"
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     return p

@@ -30,6 +30,9 @@ from gcs_ptpf.disturbance import Disturbance, make_disturbance
 from gcs_ptpf.errors import MissionError
 from gcs_ptpf.frames import Geodetic
 from gcs_ptpf.plant import PlantParams
+from gcs_ptpf.response import SETPOINT_MODES, ResponseModel
+from gcs_ptpf.response import override as response_override
+from gcs_ptpf.response import profile as response_profile
 
 #: PX4 SITL's default home (Zurich), also our default mission origin.
 DEFAULT_ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
@@ -60,6 +63,7 @@ class VehicleSpec:
     autopilot: str = "auto"  # "auto", "px4", "ardupilot"
     local_origin: Geodetic | None = None  # configured local origin (no GPS), geodetic
     local_offset: NDArray[np.float64] | None = None  # ... or as a mission-frame ENU offset
+    response: ResponseModel | None = None  # ``[[vehicle]] response``: overrides the fleet's
 
 
 @dataclass(frozen=True)
@@ -68,7 +72,15 @@ class VehicleSet:
 
     specs: tuple[VehicleSpec, ...]
     plant: PlantParams
-    spawn_box: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None  # random spawn
+    #: random spawn: (low, high, min_spacing, assign)
+    spawn_box: tuple[NDArray[np.float64], NDArray[np.float64], float, str] | None = None
+    radius: float = 0.5  # m: body radius (a sphere around the centre); docs/missions.md
+    separation: float = 1.5  # m: minimum centre distance wanted between two vehicles
+    airborne_height: float = 0.5  # m: a pair is judged once both are at or above this Z
+    #: per vehicle, from ``[vehicles.response]`` (``None``: the legacy plant, ``a_max`` + ``lag``)
+    response: tuple[ResponseModel, ...] | None = None
+    #: ``[vehicles.params]``: autopilot ("px4", "ardupilot") -> parameter name -> value
+    params: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
     def count(self) -> int:
@@ -131,9 +143,20 @@ class FlightSpec:
     widen_rho0: bool = False
     adsb_obstacles: bool = False
     adsb_radius: float = 5.0
+    adsb_timeout: float = 3.0  # s: an aircraft not heard of for this long is dropped
+    ready_timeout: float = 60.0  # s (wall) for every vehicle's position and EKF origin
+    hold: str = "position"  # ArduPilot hold: "position" (GUIDED at the spot) or "loiter"
+    max_stall: float = 1.0  # s: the longest offboard-loss timeout a vehicle may have
+    signing_key: str = ""  # file with a 32-byte MAVLink 2 signing key (hex or base64)
     endpoints: str = "px4-sitl"  # "px4-sitl", "ardupilot-sitl" or "explicit"
     base_port: int = DEFAULTS["px4_base_port"]
     host: str = "127.0.0.1"
+    #: what is sent (gcs_ptpf.core.setpoint): "accel", "velocity+accel", "position+velocity+accel"
+    setpoint: str = "accel"
+    predict: bool = False  # act on the state predicted over the response's dead time + lag
+    leash_m: float = 1.0  # reference modes: |p_r - P| <= leash_m per axis
+    leash_m_s: float = 1.5  # |v_r - Q| <= leash_m_s per axis
+    jerk_max: float = math.inf  # m/s^3: |du/dt| of the command sent (norm)
 
     def endpoint_for(self, index: int, override: str | None = None) -> str:
         """pymavlink connection string of vehicle ``index`` (0-based)."""
@@ -251,6 +274,14 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
     )
     spawn, spawn_box = _spawn(vs, count)
     sysid_base = vs.integer("sysid_base", 1, minimum=1, maximum=255)
+    body_radius = vs.number("radius", 0.5, gt=0)
+    separation = vs.number("separation", 2.0 * body_radius + 0.5, gt=0)
+    if separation < 2.0 * body_radius:
+        raise vs.fail("separation", f"must be >= 2 radius = {2.0 * body_radius:g} m (the bodies "
+                      f"touch below that), got {separation:g} m")
+    airborne = vs.number("airborne_height", 0.5 if plant.ground else -math.inf, allow_inf=True)
+    fleet_response = _response(vs.section("response"), None, plant) if vs.has("response") else None
+    vehicle_params = _vehicle_params(vs.section("params"))
     vs.finish()
 
     fs = top.section("formation", required=True)
@@ -259,8 +290,15 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
     feedforward = fs.boolean("feedforward", False)
     fs.finish()
 
-    specs = _vehicle_specs(top, count, spawn, delta, gamma, sysid_base)
-    vehicles = VehicleSet(specs, plant, spawn_box)
+    if spawn_box is not None and spawn_box[3] == "nearest":
+        spawn = assign_slots(spawn, reference.position(0.0) + delta)
+    specs = _vehicle_specs(top, count, spawn, delta, gamma, sysid_base, fleet_response, plant)
+    responses = None
+    if fleet_response is not None or any(v.response is not None for v in specs):
+        base = fleet_response or ResponseModel("ideal").with_lag(plant.lag)
+        responses = tuple(v.response or base for v in specs)
+    vehicles = VehicleSet(specs, plant, spawn_box, radius=body_radius, separation=separation,
+                          airborne_height=airborne, response=responses, params=vehicle_params)
 
     graph = _topology(top.section("topology", required=True), count)
 
@@ -311,13 +349,15 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
                 min_clearance=avs.number("min_clearance", 0.1, gt=0),
                 form=avs.string("form", "bounded", ("bounded", "printed-experimental")),
                 sigma_epsilon=avs.number("sigma_epsilon", 0.05, gt=0),
+                **_vehicle_avoidance(avs, separation, controller.a_max, a_brake_default),
             )
         except MissionError:
             raise
         except ValueError as exc:
             raise MissionError(f"{source}: {exc}") from exc
     else:
-        for key in ("K3", "dis_saf", "horizon", "a_brake", "min_clearance", "form", "sigma_epsilon"):
+        for key in ("K3", "dis_saf", "horizon", "a_brake", "min_clearance", "form", "sigma_epsilon",
+                    "vehicles", "vehicle_margin", "vehicle_cap", "vehicle_lateral"):
             avs.raw(key, None)
     avs.finish()
 
@@ -389,6 +429,21 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
 # --- sections ---------------------------------------------------------------------------------
 
 
+def _vehicle_avoidance(avs: Section, separation: float, a_max: float,
+                       a_brake: float) -> dict[str, Any]:
+    """``[avoidance] vehicles, vehicle_margin, vehicle_cap, vehicle_lateral`` (docs/separation.md)."""
+    on = avs.boolean("vehicles", True)
+    min_clearance = avs.number("min_clearance", 0.1, gt=0)
+    margin = avs.number("vehicle_margin", 1.5, gt=0)
+    if on and margin <= min_clearance:
+        raise avs.fail("vehicle_margin", f"must exceed avoidance.min_clearance = {min_clearance:g} m,"
+                       f" got {margin:g} m")
+    cap = avs.number("vehicle_cap", a_max if math.isfinite(a_max) else a_brake, gt=0)
+    lateral = avs.number("vehicle_lateral", 0.5, ge=0)
+    return {"vehicles": on, "separation": separation, "vehicle_margin": margin,
+            "vehicle_cap": cap, "vehicle_lateral": lateral}
+
+
 def _geodetic(sec: Section, key: str, default: Geodetic | None) -> Geodetic:
     if not sec.has(key):
         sec.raw(key, None)
@@ -427,7 +482,8 @@ def _reference(sec: Section) -> Reference:
     return ref
 
 
-def _spawn(vs: Section, count: int) -> tuple[NDArray[np.float64], tuple[NDArray, NDArray] | None]:
+def _spawn(vs: Section, count: int) -> tuple[NDArray[np.float64],
+                                            tuple[NDArray, NDArray, float, str] | None]:
     if vs.has("positions"):
         pos = vs.matrix("positions")
         if pos.shape[0] != count:
@@ -442,17 +498,50 @@ def _spawn(vs: Section, count: int) -> tuple[NDArray[np.float64], tuple[NDArray,
         if np.any(high < low):
             raise sp.fail("high", "must be >= low on every axis")
         seed = sp.integer("seed", 0, minimum=0)
+        spacing = sp.number("min_spacing", 0.0, ge=0)
+        assign = sp.string("assign", "index", ("index", "nearest"))
         sp.finish()
-        return random_spawn(low, high, count, seed), (low, high)
+        try:
+            pos = random_spawn(low, high, count, seed, spacing)
+        except ValueError as exc:
+            raise sp.fail("min_spacing", str(exc)) from exc
+        return pos, (low, high, spacing, assign)
     start = sp.vector("start")
     step = sp.vector("step")
     sp.finish()
     return start + np.arange(count)[:, None] * step, None
 
 
-def random_spawn(low: NDArray, high: NDArray, count: int, seed: int) -> NDArray[np.float64]:
-    """Uniform spawn positions in a box, reproducible from the seed."""
-    return np.random.default_rng(seed).uniform(low, high, size=(count, 3))
+def random_spawn(low: NDArray, high: NDArray, count: int, seed: int,
+                 min_spacing: float = 0.0) -> NDArray[np.float64]:
+    """Uniform spawn positions in a box, reproducible from the seed.
+
+    ``min_spacing > 0``: no two closer than that (each vehicle redrawn until it is; vehicles
+    standing inside each other are not a start a law can be judged on). 0: the plain draw."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(low, high, size=(count, 3))
+    if min_spacing <= 0:
+        return pos
+    for i in range(1, count):
+        for _ in range(10_000):
+            if np.all(np.linalg.norm(pos[:i] - pos[i], axis=1) >= min_spacing):
+                break
+            pos[i] = rng.uniform(low, high)
+        else:
+            raise ValueError(f"cannot place {count} vehicles {min_spacing:g} m apart in the box "
+                             f"{np.asarray(low).tolist()} - {np.asarray(high).tolist()}")
+    return pos
+
+
+def assign_slots(spawn: NDArray[np.float64], slots: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The spawn positions reordered so that vehicle i starts at the one whose assignment to the
+    slots minimises the summed squared distance (scipy's linear_sum_assignment): straight paths
+    to the slots then do not swap places (no vehicle has to overtake another on its way)."""
+    from scipy.optimize import linear_sum_assignment
+
+    cost = ((slots[:, None, :] - spawn[None, :, :]) ** 2).sum(axis=2)
+    _rows, cols = linear_sum_assignment(cost)
+    return spawn[cols]
 
 
 def _per_vehicle(sec: Section, list_key: str, step_key: str, count: int,
@@ -471,8 +560,54 @@ def _per_vehicle(sec: Section, list_key: str, step_key: str, count: int,
     return np.tile(v, (count, 1))
 
 
+def _vehicle_params(sec: Section) -> dict[str, dict[str, float]]:
+    """``[vehicles.params.px4]`` / ``[vehicles.params.ardupilot]``: NAME = number (gcs_ptpf.live.params)."""
+    out: dict[str, dict[str, float]] = {}
+    for ap in ("px4", "ardupilot"):
+        if not sec.has(ap):
+            continue
+        t = sec.section(ap)
+        vals = {}
+        for name in list(t.data):
+            if not (isinstance(name, str) and 0 < len(name) <= 16 and name.isascii()
+                    and name.replace("_", "").isalnum()):
+                raise t.fail(name, "a MAVLink parameter name is 1-16 ASCII letters, digits or '_'")
+            vals[name] = t.number(name, allow_inf=False)
+        t.finish()
+        out[ap] = vals
+    sec.finish()
+    return out
+
+
+def _response(sec: Section, base: ResponseModel | None, plant: PlantParams) -> ResponseModel:
+    """``[vehicles.response]`` (or a vehicle's ``response``): a profile, then field overrides."""
+    if base is None or sec.has("profile"):
+        name = sec.string("profile", "ideal", ("ideal", "px4", "ardupilot"))
+        base = response_profile(name) if name != "ideal" else ResponseModel("ideal").with_lag(plant.lag)
+    values: dict[str, Any] = {}
+    for key in ("dead_time_s", "lag_s", "drag_per_s"):
+        if sec.has(key):
+            values[key] = sec.vector(key, ge=0)
+    if sec.has("jerk_max"):
+        values["jerk_max"] = sec.number("jerk_max", gt=0, allow_inf=True)
+    if sec.has("tilt_max_deg"):
+        values["tilt_max_deg"] = sec.number("tilt_max_deg", gt=0, le=90)
+    if sec.has("spool_up_s"):
+        values["spool_up_s"] = sec.number("spool_up_s", ge=0)
+    if sec.has("onboard"):
+        ob = sec.section("onboard")
+        values["onboard"] = {k: ob.vector(k, ge=0) for k in ("pos_p", "vel_p", "vel_i") if ob.has(k)}
+        ob.finish()
+    sec.finish()
+    try:
+        return response_override(base, values)
+    except ValueError as exc:
+        raise MissionError(f"{sec.source}: {sec.path}: {exc}") from exc
+
+
 def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gamma: NDArray,
-                   sysid_base: int) -> tuple[VehicleSpec, ...]:
+                   sysid_base: int, fleet_response: ResponseModel | None = None,
+                   plant: PlantParams | None = None) -> tuple[VehicleSpec, ...]:
     overrides: dict[int, Section] = {}
     for s in top.sections("vehicle"):
         num = s.integer("number", minimum=1, maximum=count)
@@ -488,8 +623,11 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
         autopilot = "auto"
         local_origin = None
         local_offset = None
+        own_response = None
         sp, dl, gm = spawn[i], delta[i], gamma[i]
         if s is not None:
+            if s.has("response"):
+                own_response = _response(s.section("response"), fleet_response, plant or PlantParams())
             sysid = s.integer("sysid", sysid, minimum=1, maximum=255)
             endpoint = s.string("endpoint", None) if s.has("endpoint") else None
             autopilot = s.string("autopilot", "auto", ("auto", "px4", "ardupilot"))
@@ -510,7 +648,7 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
             raise MissionError(
                 f"{top.source}: vehicles.sysid_base: vehicle {num} would get system id {sysid} > 255")
         specs.append(VehicleSpec(num, sysid, np.array(sp), np.array(dl), np.array(gm), endpoint,
-                                 autopilot, local_origin, local_offset))
+                                 autopilot, local_origin, local_offset, own_response))
     ids = [v.sysid for v in specs]
     if len(set(ids)) != len(ids):
         dup = sorted({x for x in ids if ids.count(x) > 1})
@@ -614,10 +752,20 @@ def _flight(sec: Section, control_rate: float) -> FlightSpec:
         widen_rho0=sec.boolean("widen_rho0", False),
         adsb_obstacles=sec.boolean("adsb_obstacles", False),
         adsb_radius=sec.number("adsb_radius", 5.0, gt=0),
+        adsb_timeout=sec.number("adsb_timeout", 3.0, gt=0),
+        ready_timeout=sec.number("ready_timeout", 60.0, gt=0),
+        hold=sec.string("hold", "position", ("position", "loiter")),
+        max_stall=sec.number("max_stall", 1.0, gt=0, allow_inf=True),
+        signing_key=sec.string("signing_key", ""),
         endpoints=(scheme := sec.string("endpoints", "px4-sitl", ("px4-sitl", "ardupilot-sitl", "explicit"))),
         base_port=sec.integer("base_port", 5760 if scheme == "ardupilot-sitl" else DEFAULTS["px4_base_port"],
                               minimum=1, maximum=65535),
         host=sec.string("host", "127.0.0.1"),
+        setpoint=sec.string("setpoint", "accel", SETPOINT_MODES),
+        predict=sec.boolean("predict", False),
+        leash_m=sec.number("leash_m", 1.0, gt=0, allow_inf=True),
+        leash_m_s=sec.number("leash_m_s", 1.5, gt=0, allow_inf=True),
+        jerk_max=sec.number("jerk_max", math.inf, gt=0, allow_inf=True),
     )
     sec.finish()
     return spec

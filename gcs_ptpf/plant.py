@@ -178,3 +178,137 @@ class Plant:
             w = (h * h * (n - k - 0.5), np.full(n, h))
             self._weights[key] = w
         return w
+
+
+# --- the response models' plant (gcs_ptpf.response) -------------------------------------------
+
+
+@kernel
+def respond_kernel(
+    P: NDArray, Q: NDArray, A: NDArray, S: NDArray, H: NDArray, head: NDArray, I: NDArray,
+    sp: NDArray, mode: int, C: NDArray, Dm: NDArray, lim: NDArray, spool: float, a_max: float,
+    d: NDArray, h: float, t: float, ground: bool,
+) -> None:
+    """One physics step ``h`` of vehicles with a response model (:mod:`gcs_ptpf.response`), in place.
+
+    ``sp`` (3, N, 3): the setpoint held (position, velocity, acceleration); ``mode`` which of
+    them the autopilot tracks (0 acceleration only, 1 velocity + acceleration feed-forward, 2
+    position + velocity + acceleration). ``C`` (6, N, 3): position gain, velocity gain, velocity
+    integral gain, drag, lag factor ``1 - exp(-h / lag)`` and the dead time's fractional part
+    (in steps); ``Dm`` (N * 3,) its whole steps; ``lim`` (2, N): horizontal jerk step
+    ``jerk_max h`` and the tilt limit ``g tan(tilt)``. ``S`` is the jerk-shaped feed-forward,
+    ``H`` (L, N, 3) the demand's history (ring, ``head`` the newest slot), ``A`` the lagged
+    acceleration, ``I`` the onboard velocity integrator. Order: jerk limit on the feed-forward
+    -> onboard cascade -> tilt/a_max clamp -> dead time -> lag -> ``dQ = A - drag Q + d``, with
+    ground contact as :func:`step_kernel`.
+    """
+    n = P.shape[0]
+    # jerk limit on the horizontal feed-forward (the whole demand in acceleration mode): the
+    # autopilot shapes its input (ArduCopter's PSC_JERK_XY), not its own feedback
+    jx = sp[2][:, 0] - S[:, 0]
+    jy = sp[2][:, 1] - S[:, 1]
+    jn = np.sqrt(jx * jx + jy * jy)
+    sj = np.minimum(1.0, lim[0] / np.maximum(jn, 1e-300))
+    S[:, 0] += jx * sj
+    S[:, 1] += jy * sj
+    S[:, 2] = sp[2][:, 2]
+    if mode == 0:
+        dem = S.copy()
+    else:
+        vsp = sp[1] + C[0] * (sp[0] - P) if mode == 2 else sp[1].copy()
+        ev = vsp - Q
+        I += C[2] * ev * h
+        # anti-windup: the integrator alone never asks for more than a_max
+        if np.isfinite(a_max):
+            I[:] = np.minimum(np.maximum(I, -a_max), a_max)
+        dem = S + C[1] * ev + I
+    # tilt limit on the horizontal part, a_max on the whole (direction kept)
+    hn = np.sqrt(dem[:, 0] * dem[:, 0] + dem[:, 1] * dem[:, 1])
+    sh = np.minimum(1.0, lim[1] / np.maximum(hn, 1e-300))
+    dem[:, 0] *= sh
+    dem[:, 1] *= sh
+    if np.isfinite(a_max):
+        dn = np.sqrt((dem * dem).sum(axis=1))
+        sa = np.minimum(1.0, a_max / np.maximum(dn, 1e-300))
+        for k in range(3):
+            dem[:, k] *= sa
+    # dead time: the shaped demand of Dm (+ fraction) steps ago, per vehicle and axis
+    L = H.shape[0]
+    h0 = (head[0] + 1) % L
+    head[0] = h0
+    H[h0] = dem
+    m = n * 3
+    flat = H.reshape(L * m)
+    ar = np.arange(m)
+    i0 = ((h0 - Dm) % L) * m + ar
+    i1 = ((h0 - Dm - 1) % L) * m + ar
+    frac = C[5].reshape(m)
+    delayed = ((1.0 - frac) * flat[i0] + frac * flat[i1]).reshape(n, 3)
+    if t < spool:
+        delayed[:] = 0.0
+    A += (delayed - A) * C[4]
+    x0 = P[:, 0].copy()
+    y0 = P[:, 1].copy()
+    acc = A - C[3] * Q + d
+    P += Q * h + acc * (0.5 * h * h)
+    Q += acc * h
+    if ground:
+        below = P[:, 2] <= 0.0
+        if below.any():
+            P[:, 2] = np.where(below, 0.0, P[:, 2])
+            resting = below & (A[:, 2] + d[:, 2] <= 0.0)
+            P[:, 0] = np.where(resting, x0, P[:, 0])
+            P[:, 1] = np.where(resting, y0, P[:, 1])
+            for k in range(3):
+                Q[:, k] = np.where(resting, 0.0, Q[:, k])
+            Q[:, 2] = np.where(below, np.maximum(Q[:, 2], 0.0), Q[:, 2])
+
+
+class ResponsePlant:
+    """N vehicles with response models: what :func:`respond_kernel` needs, laid out once.
+
+    The simulator's kernel loop calls :func:`respond_kernel` on these arrays directly; this
+    class is its Python face (tests, the check, a step-at-a-time driver).
+    """
+
+    def __init__(self, P0: ArrayLike, models: list, physics_step: float, a_max: float,
+                 ground: bool = False, Q0: ArrayLike | None = None) -> None:
+        from gcs_ptpf import response as rsp
+
+        self.P = np.array(P0, dtype=float).reshape(-1, 3)
+        n = self.P.shape[0]
+        if len(models) != n:
+            raise ValueError(f"{len(models)} response models for {n} vehicles")
+        self.Q = np.zeros((n, 3)) if Q0 is None else np.array(Q0, dtype=float).reshape(n, 3)
+        self.A = np.zeros((n, 3))
+        self.S = np.zeros((n, 3))
+        self.I = np.zeros((n, 3))
+        self.h = float(physics_step)
+        self.a_max = float(a_max)
+        self.ground = bool(ground)
+        R = rsp.pack(models)
+        self.H = np.zeros((rsp.history_length(models, self.h), n, 3))
+        self.head = np.zeros(1, dtype=np.int64)
+        steps = R[:, rsp.COL_DEAD:rsp.COL_DEAD + 3] / self.h
+        whole = np.floor(steps + 1e-9)
+        lag = R[:, rsp.COL_LAG:rsp.COL_LAG + 3]
+        alpha = np.where(lag > 0, 1.0 - np.exp(-self.h / np.maximum(lag, 1e-300)), 1.0)
+        self.C = np.ascontiguousarray(np.stack([
+            R[:, rsp.COL_POS_P:rsp.COL_POS_P + 3], R[:, rsp.COL_VEL_P:rsp.COL_VEL_P + 3],
+            R[:, rsp.COL_VEL_I:rsp.COL_VEL_I + 3], R[:, rsp.COL_DRAG:rsp.COL_DRAG + 3], alpha,
+            np.clip(steps - whole, 0.0, 1.0)]))
+        self.Dm = np.ascontiguousarray(whole.astype(np.int64).reshape(-1))
+        self.lim = np.ascontiguousarray(np.stack([R[:, rsp.COL_JERK] * self.h, R[:, rsp.COL_AXY]]))
+        self.spool = float(R[:, rsp.COL_SPOOL].max(initial=0.0))
+
+    @property
+    def count(self) -> int:
+        return self.P.shape[0]
+
+    def step(self, setpoint: ArrayLike, mode: int, t: float, d: ArrayLike | None = None) -> None:
+        """One physics step with ``setpoint`` (3, N, 3) (position, velocity, accel) held."""
+        sp = np.ascontiguousarray(np.broadcast_to(np.asarray(setpoint, dtype=float), (3, self.count, 3)))
+        dd = np.zeros((self.count, 3)) if d is None else np.ascontiguousarray(d, dtype=float)
+        choose(respond_kernel, self.count)(
+            self.P, self.Q, self.A, self.S, self.H, self.head, self.I, sp, int(mode), self.C,
+            self.Dm, self.lim, self.spool, self.a_max, dd, self.h, float(t), self.ground)

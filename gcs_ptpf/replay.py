@@ -33,7 +33,8 @@ from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.law import FormationLaw, LawOutput
 from gcs_ptpf.errors import LogFormatError, MissionError
 from gcs_ptpf.frames import Geodetic, VehicleFrames
-from gcs_ptpf.metrics import MetricsAccumulator
+from gcs_ptpf.live.setpoint import SetpointShaper
+from gcs_ptpf.metrics import MetricsAccumulator, separation_settings
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.tlog.reader import TelemetryLog, read_tlog
 from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
@@ -110,10 +111,13 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
         else np.zeros((0, 3))
     law = FormationLaw(mission.law)
     law.start(0.0)
+    rate = float(sidecar["rate"]) if sidecar and "rate" in sidecar else mission.flight.rate
+    shaper = SetpointShaper(mission, n, 1.0 / rate)
     acc = MetricsAccumulator(
         mission.law.delta, mission.law.gamma, mission.law.position_envelope.rho_inf,
         mission.law.position_envelope.settling_time, mission.obstacles.radius,
-        a_max=mission.law.controller.a_max, vehicle_numbers=[s.number for s in mission.vehicles.specs])
+        a_max=mission.law.controller.a_max, vehicle_numbers=[s.number for s in mission.vehicles.specs],
+        **separation_settings(mission))
     rec = TrajectoryRecorder(n, mission.obstacles.count, 1024)
     replayed: list[NDArray] = []
     recorded: list[NDArray] = []
@@ -126,18 +130,25 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
         assert frames is not None
         return frames.rows_to_mission(rows, ned[rows, :3], ned[rows, 3:])
 
-    def answer(rows: NDArray[np.int64]) -> None:
-        """What the live loop computed for these vehicles, from their latest states."""
+    def answer(rows: NDArray[np.int64], sent: bool = True) -> None:
+        """What the live loop computed for these vehicles, from their latest states (``sent``:
+        answered, so the setpoint modes' reference advances, as in the live loop)."""
         assert frames is not None
         t, obs = tick["t"], tick["obs"]
         Pr, Qr = state_of(rows)
-        o = law.command_rows(t, rows, Pr, Qr, obs)
-        tick["P"][rows], tick["Q"][rows], tick["u"][rows], tick["u_av"][rows] = Pr, Qr, o.u, o.u_avoid
+        if sent:
+            PL, QL = shaper.law_state(rows, Pr, Qr)
+            o = law.command_rows(t, rows, PL, QL, obs)
+            u = shaper.commit(rows, o.u)[2]
+        else:
+            o = law.command_rows(t, rows, Pr, Qr, obs)
+            u = o.u
+        tick["P"][rows], tick["Q"][rows], tick["u"][rows], tick["u_av"][rows] = Pr, Qr, u, o.u_avoid
         tick["terms"][:, rows] = o.terms.data
         tick["act"][rows], tick["nonf"][rows] = o.avoid_active, o.nonfinite
         tick["sat"][rows], tick["norm"][rows] = o.saturated, o.raw_norm
         tick["rho"] = (o.rho1, o.rho2)
-        tick["cmd"][rows] = frames.rows_vector_to_local(rows, o.u)
+        tick["cmd"][rows] = frames.rows_vector_to_local(rows, u)
         tick["done"][rows] = True
 
     def finish_tick() -> None:
@@ -145,7 +156,7 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
             return
         rest = np.flatnonzero(~tick["done"])
         if rest.size:  # vehicles out of the loop: recorded, not sent
-            answer(rest)
+            answer(rest, sent=False)
         replayed.append(tick["cmd"])
         recorded.append(tick["sent"])
         t, obs = tick["t"], tick["obs"]

@@ -1,7 +1,9 @@
 """sitl_mock: MAVLink mock vehicles that behave like PX4 (or ArduCopter) on the wire.
 
-``MockSwarm`` runs N vehicles in one process with vectorised double-integrator physics
-(``gcs_ptpf.plant``), each its own MAVLink 2 endpoint on loopback following PX4 SITL's port
+``MockSwarm`` runs N vehicles in one process with the mock's own vectorised vehicle model
+(onboard cascade + airframe: ``sitl_mock.control``, ``sitl_mock.dynamics``; response profiles
+``px4``, ``ardupilot``, ``ideal``: ``sitl_mock.response``), each its own MAVLink 2 endpoint on
+loopback following PX4 SITL's port
 convention; ``sitl-mock`` (``python -m sitl_mock``) is the command line. See ``docs/mock.md``.
 """
 

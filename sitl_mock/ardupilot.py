@@ -16,7 +16,11 @@ Differences from the PX4 vehicle (after ``ArduCopter/GCS_Mavlink.cpp``, ``mode_g
   WPNAV_SPEED_UP; a setpoint arriving in the air takes over from the takeoff.
 - GUID_TIMEOUT (3 s): a velocity/acceleration target not refreshed in time is zeroed and the
   vehicle brakes and holds, still in GUIDED. No offboard-loss failsafe (FS_GCS_ENABLE = 0).
-- LOITER, BRAKE, ALT_HOLD, POSHOLD (and STABILIZE, which has no pilot here) brake and hold.
+- LOITER, ALT_HOLD and POSHOLD take their climb rate from the pilot's throttle. There is no RC
+  here, which ArduCopter reads as throttle low (``get_pilot_desired_climb_rate`` at zero
+  throttle): the vehicle brakes, holds its horizontal position and descends at PILOT_SPEED_DN
+  (0: PILOT_SPEED_UP), lands and disarms after DISARM_DELAY. BRAKE (and STABILIZE, which has no
+  pilot here) brakes and holds position and altitude.
   LAND descends at LAND_SPEED and disarms on touchdown; RTL climbs to RTL_ALT, returns, lands.
   Arming is refused in RTL, LAND, BRAKE and AUTO; auto-disarm DISARM_DELAY after arming without
   takeoff or after touching down in a non-landing mode. Refusals answer MAV_RESULT_FAILED.
@@ -27,6 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import NDArray
 
 from sitl_mock.params import ParamTable, ardupilot_params
 from sitl_mock.vehicle import (
@@ -54,6 +59,7 @@ from sitl_mock.vehicle import (
     SP_LANDED,
     SP_OTHER_TARGET,
     SP_WRONG_MODE,
+    STOPPED_SPEED,
     TAKEOFF,
     TEMPORARILY_REJECTED,
     UNSUPPORTED,
@@ -104,6 +110,8 @@ AP_BEHAVIOUR = {
 AP_ARMABLE = {"STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "GUIDED"}
 AP_USER_TAKEOFF = {"GUIDED", "LOITER", "ALT_HOLD", "POSHOLD"}
 AP_GUIDED_FLAG_MODES = {"GUIDED", "LOITER", "RTL", "BRAKE", "POSHOLD", "AUTO"}
+#: Modes whose climb rate is the pilot's throttle (no RC: throttle low, so they descend).
+AP_PILOT_THROTTLE = {"LOITER", "ALT_HOLD", "POSHOLD"}
 
 SP_UNSUPPORTED_MASK = "unsupported_mask"
 
@@ -121,7 +129,9 @@ class ArduCopterVehicle(MockVehicle):
         return "STABILIZE"
 
     def hold_mode(self) -> str:
-        return "LOITER"
+        # An air start hovers where the mission put it: BRAKE holds position and altitude
+        # (LOITER would descend: without RC its throttle is low).
+        return "BRAKE"
 
     # --- reporting ----------------------------------------------------------------------------
 
@@ -214,6 +224,43 @@ class ArduCopterVehicle(MockVehicle):
         self.hold_point = np.array([*self.target_xy, self.target_z])
         self.setpoint = None
         self._enter(AP_BEHAVIOUR.get(self.mode, HOLD), t, kin)
+
+    # --- pilot-throttle modes without RC ------------------------------------------------------
+
+    def pilot_descent_speed(self) -> float:
+        """m/s: the climb rate at zero throttle is -PILOT_SPEED_DN (0: PILOT_SPEED_UP)."""
+        dn = self.params.get("PILOT_SPEED_DN", 0.0)
+        return (dn if dn > 0 else self.params.get("PILOT_SPEED_UP", 250.0)) / 100.0
+
+    def _pilot_descend(self, p: NDArray[np.float64]) -> None:
+        speed = self.pilot_descent_speed()
+        self.phase = "descend"
+        self.ctl.set_target(self.index, pos=(p[0], p[1], math.nan),
+                            vel=(math.nan, math.nan, -speed),
+                            vlim=(self.vel_xy_max(), self.vel_up_max(), speed))
+
+    def _hold_here(self, on_ground: bool) -> None:
+        if self.mode in AP_PILOT_THROTTLE and self.hold_point is not None and not on_ground:
+            p = self.hold_point
+            self.hold_point = None
+            self._pilot_descend(p)
+            return
+        super()._hold_here(on_ground)
+
+    def _poll_phase(self, t: float, kin: Kin) -> None:
+        if (self.phase == "brake" and self.mode in AP_PILOT_THROTTLE and not kin.on_ground
+                and float(np.dot(kin.vel, kin.vel)) < STOPPED_SPEED**2):
+            self._pilot_descend(kin.pos)
+            self._poll(False)
+            return
+        super()._poll_phase(t, kin)
+
+    def _touchdown(self, t: float, kin: Kin) -> None:
+        if self.mode in AP_PILOT_THROTTLE and self.phase == "descend":
+            self.phase = "landed"  # throttle low on the ground: motors at idle
+            self.ctl.set_idle(self.index)
+            self._poll(False)
+        super()._touchdown(t, kin)
 
     # --- commands -----------------------------------------------------------------------------
 

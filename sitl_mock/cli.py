@@ -27,7 +27,6 @@ from collections.abc import Callable
 from typing import Any
 
 from gcs_ptpf.frames import Geodetic
-from gcs_ptpf.plant import PlantParams
 from sitl_mock import telemetry as tm
 from sitl_mock.swarm import (
     ARDUPILOT_TCP_BASE,
@@ -35,6 +34,7 @@ from sitl_mock.swarm import (
     PX4_LISTEN_BASE,
     PX4_SEND_BASE,
     PX4_SITL_ORIGIN,
+    IdealLimits,
     MockSwarm,
 )
 
@@ -77,6 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--tcp-base-port", type=int, default=ARDUPILOT_TCP_BASE,
                    help="TCP server of vehicle i on this + step i (default %(default)s)")
     g.add_argument("--tcp-step", type=int, default=ARDUPILOT_TCP_STEP)
+    g.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: a 32-byte key (64 hex digits or base64); every frame "
+                        "sent is signed, unsigned, badly signed and replayed frames are refused")
     g = p.add_argument_group("simulation")
     g.add_argument("--speedup", type=float, default=1.0,
                    help="simulated seconds per wall second (time_boot_ms is simulated)")
@@ -87,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="default rate of another stream, e.g. ATTITUDE=50 (0 = off)")
     g.add_argument("--a-max", type=float, help="acceleration limit, m/s^2 (default 10)")
     g.add_argument("--lag", type=float, help="first-order acceleration lag, s (default 0)")
+    g.add_argument("--response", action="append", default=[], metavar="[I:]PROFILE",
+                   help="vehicle response: px4, ardupilot, ideal or a profile TOML file "
+                        "(default: the autopilot each vehicle plays; --a-max/--lag act on ideal)")
     g.add_argument("--disturbance", choices=("none", "paper", "gusts"),
                    help="d_i(t) (default none, or the mission's)")
     g.add_argument("--gust-amplitude", type=float, default=1.0, help="m/s^2 per axis")
@@ -170,9 +176,11 @@ def swarm_from_args(args: argparse.Namespace) -> MockSwarm:
         lat, lon, alt = (float(x) for x in args.origin.split(","))
         kwargs["origin"] = Geodetic(lat, lon, alt)
     if args.a_max is not None or args.lag is not None or plant is None:
-        base = plant or PlantParams(a_max=10.0, lag=0.0, ground=True)
-        plant = PlantParams(
-            a_max=base.a_max if args.a_max is None else args.a_max,
+        import dataclasses
+
+        base = plant if plant is not None else IdealLimits()
+        plant = dataclasses.replace(
+            base, a_max=base.a_max if args.a_max is None else args.a_max,
             lag=base.lag if args.lag is None else args.lag, ground=True,
         )
     rates = {}
@@ -198,6 +206,8 @@ def swarm_from_args(args: argparse.Namespace) -> MockSwarm:
         telemetry_rate=args.telemetry_rate,
         stream_rates=rates,
         plant=plant,
+        response=(per_vehicle(args.response, count, None, str, "--response")
+                  if args.response else None),
         disturbance=disturbance,
         disturbance_params=dparams,
         loss=per_vehicle(args.loss, count, 0.0, float, "--loss"),
@@ -205,8 +215,20 @@ def swarm_from_args(args: argparse.Namespace) -> MockSwarm:
         jitter_ms=per_vehicle(args.jitter_ms, count, 0.0, float, "--jitter-ms"),
         seed=args.seed,
         params=_key_value(args.param, "--param"),
+        signing_key=_signing_key(args.signing_key),
         **kwargs,
     )
+
+
+def _signing_key(path: str | None) -> bytes | None:
+    if path is None:
+        return None
+    from gcs_ptpf.mavlink.signing import load_signing_key
+
+    try:
+        return load_signing_key(path, "--signing-key")
+    except ValueError as e:
+        raise SystemExit(f"sitl-mock: {e}") from None
 
 
 def control(swarm: MockSwarm, line: str) -> str:

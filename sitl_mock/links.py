@@ -35,6 +35,8 @@ class LinkCounters:
     rx_bad: int = 0  # corrupted, truncated or garbage frames/bytes runs
     rx_unknown: int = 0  # well-formed frames of message ids the dialect does not know
     rx_unhandled: int = 0  # known messages the mock does not act on
+    rx_unsigned: int = 0  # with a signing key: unsigned frames refused
+    rx_bad_signature: int = 0  # with a signing key: wrong signatures and replays refused
     rx_dropped_loss: int = 0
     rx_dropped_silenced: int = 0
     tx_messages: int = 0
@@ -44,6 +46,25 @@ class LinkCounters:
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
+
+
+class FrameSigner:
+    """A vehicle's outgoing signature (``--signing-key``): every frame it sends signed, with a
+    strictly increasing timestamp, as PX4 and ArduPilot do once a key is set."""
+
+    def __init__(self, key: bytes, link_id: int = 0) -> None:
+        from gcs_ptpf.mavlink.signing import timestamp_now
+
+        self.key = key
+        self.link_id = link_id
+        self.timestamp = timestamp_now()
+
+    def sign(self, buf: bytes) -> bytes:
+        from gcs_ptpf.mavlink.signing import sign_frames, timestamp_now
+
+        signed, self.timestamp = sign_frames(buf, self.key, self.link_id,
+                                             max(self.timestamp, timestamp_now() - 1))
+        return signed
 
 
 class UdpEndpoint:

@@ -132,6 +132,7 @@ def ardupilot_params(sysid: int) -> ParamTable:
             Param("FS_GCS_ENABLE", 0, i),
             Param("LAND_SPEED", 50, i),  # cm/s
             Param("PILOT_SPEED_UP", 250, i),  # cm/s (user takeoff climb rate)
+            Param("PILOT_SPEED_DN", 0, i),  # cm/s; 0 = PILOT_SPEED_UP (LOITER's low-throttle descent)
             Param("WPNAV_SPEED", 1000.0, f),  # cm/s
             Param("WPNAV_SPEED_UP", 250.0, f),  # cm/s
             Param("WPNAV_SPEED_DN", 150.0, f),  # cm/s

@@ -59,6 +59,15 @@ def _reset(parser: Any) -> None:
     parser.have_prefix_error = False
 
 
+#: what PX4 (MavlinkSignControl) and ArduPilot (accept_unsigned_callback) take unsigned with a
+#: key set: a telemetry radio's own RADIO_STATUS
+_UNSIGNED_OK = frozenset({mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
+
+
+def _accept_unsigned(_mav: Any, msgid: int) -> bool:
+    return msgid in _UNSIGNED_OK
+
+
 class Endpoint:
     """Handles one vehicle's incoming MAVLink and sends the answers."""
 
@@ -87,6 +96,29 @@ class Endpoint:
         self._reboot = reboot
         self.parser = wire.new_parser()
         self.gcs_heartbeats = 0
+        self.signing_key: bytes | None = None
+        self._stream_timestamps: dict[tuple[int, int, int], int] = {}
+
+    def set_signing(self, key: bytes | None) -> None:
+        """Verify incoming frames like PX4/ArduPilot with a key set: unsigned frames (but
+        RADIO_STATUS, which both accept from a radio) and bad or replayed signatures refused
+        and counted. One replay record per vehicle, whatever the transport or client."""
+        self.signing_key = key
+        self._stream_timestamps = {}
+        self._sign_parser(self.parser)
+
+    def _sign_parser(self, parser: Any) -> None:
+        sg = parser.signing
+        if self.signing_key is None:
+            sg.secret_key, sg.allow_unsigned_callback = None, None
+            return
+        from gcs_ptpf.mavlink.signing import timestamp_now
+
+        sg.secret_key = self.signing_key
+        sg.sign_outgoing = False  # what it sends is signed by the swarm's FrameSigner
+        sg.allow_unsigned_callback = _accept_unsigned
+        sg.stream_timestamps = self._stream_timestamps
+        sg.timestamp = max(sg.timestamp, timestamp_now())
 
     def send(self, buf: bytes) -> None:
         self._send_raw(self.index, buf)
@@ -98,7 +130,7 @@ class Endpoint:
         c = self.counters
         c.rx_datagrams += 1
         c.rx_bytes += len(data)
-        f = wire.fast_setpoint(data)
+        f = wire.fast_setpoint(data) if self.signing_key is None else None  # fast path: unsigned
         if f is not None:
             c.rx_messages += 1
             self.vehicle.handle_setpoint(f, t, self._kin(self.index))
@@ -111,12 +143,23 @@ class Endpoint:
 
     def parse(self, parser: Any, data: bytes) -> list[Any]:
         """Decode ``data`` with ``parser`` (which may keep a partial frame: TCP streams)."""
+        sg = parser.signing
+        if self.signing_key is not None and sg.secret_key is not self.signing_key:
+            self._sign_parser(parser)  # a TCP client's parser, new
+        bad0, rej0 = sg.badsig_count, sg.reject_count
         try:
-            return parser.parse_buffer(data) or []
+            msgs = parser.parse_buffer(data) or []
         except Exception:
             self.counters.rx_bad += 1
             _reset(parser)
             return []
+        if self.signing_key is not None and sg.reject_count != rej0:
+            bad = sg.badsig_count - bad0
+            self.counters.rx_bad_signature += bad
+            self.counters.rx_unsigned += sg.reject_count - rej0 - bad
+            msgs = [m for m in msgs if not (isinstance(m, mavlink2.MAVLink_bad_data)
+                                            and "signature" in str(getattr(m, "reason", "")))]
+        return msgs
 
     def dispatch(self, msg: Any, t: float) -> None:
         """Act on one decoded message; never raises."""

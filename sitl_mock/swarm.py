@@ -2,8 +2,10 @@
 
 One loop does everything: wait on every vehicle's sockets (``selectors``, epoll on Linux) until
 the next physics step is due, handle what arrived, then advance the simulated clock in fixed
-physics steps up to "now x speedup". Per physics step there is one :meth:`ControlBank.command`
-and one :meth:`Plant.step` for the whole swarm; per-vehicle Python runs only for messages,
+physics steps up to "now x speedup". Per controller tick there is one :meth:`ControlBank.command`
+and per physics step one :meth:`VehicleDynamics.step` for the whole swarm (the mock's own
+airframe model, :mod:`sitl_mock.dynamics`, with a response profile per vehicle:
+:mod:`sitl_mock.response`); per-vehicle Python runs only for messages,
 telemetry ticks and state-machine events. If the loop cannot keep up it advances at most
 ``MAX_BATCH`` of simulated time per iteration (so the sockets stay served), reports the lag,
 and, ``MAX_LAG`` of wall time behind, lets simulated time slip (counted in ``slips``).
@@ -37,6 +39,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -44,13 +47,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from gcs_ptpf.disturbance import Disturbance, make_disturbance
 from gcs_ptpf.frames import Geodetic
-from gcs_ptpf.plant import Plant, PlantParams
 from sitl_mock import telemetry as tm
 from sitl_mock import wire
 from sitl_mock.control import ControlBank, advance_yaw
+from sitl_mock.dynamics import VehicleDynamics
 from sitl_mock.faults import DelayLine, FaultInjector, LinkFaults
-from sitl_mock.links import LinkCounters, TcpServer, UdpEndpoint, free_port_base
+from sitl_mock.links import FrameSigner, LinkCounters, TcpServer, UdpEndpoint, free_port_base
 from sitl_mock.protocol import Endpoint
+from sitl_mock.response import ResponseProfile, default_profile_name, load_profile
 from sitl_mock.vehicle import GROUND_EPS, Kin, MockVehicle, WatchBank
 
 log = logging.getLogger("sitl_mock")
@@ -81,7 +85,7 @@ class Truth:
     t: float
     positions: NDArray[np.float64]
     velocities: NDArray[np.float64]
-    accelerations: NDArray[np.float64]  # applied (lagged, saturated) command, no disturbance
+    accelerations: NDArray[np.float64]  # applied by the airframe (thrust - g), no drag/disturbance
 
 
 @dataclass(frozen=True)
@@ -123,8 +127,17 @@ class VehicleStatus:
         return sum(v for k, v in self.setpoints.items() if k != "accepted")
 
 
+@dataclass(frozen=True)
+class IdealLimits:
+    """The ideal response's limits when no plant is given: a_max 10 m/s^2, no lag."""
+
+    a_max: float = 10.0
+    lag: float = 0.0
+    ground: bool = True
+
+
 def _per_vehicle(value: Any, count: int, name: str) -> list[Any]:
-    if isinstance(value, str) or not isinstance(value, Sequence | np.ndarray):
+    if isinstance(value, str | Path) or not isinstance(value, Sequence | np.ndarray):
         return [value] * count
     values = list(value)
     if len(values) != count:
@@ -175,7 +188,8 @@ class MockSwarm:
         telemetry_rate: float = 50.0,
         stream_rates: dict[int, float] | None = None,
         supervisor_rate: float = 100.0,
-        plant: PlantParams | None = None,
+        plant: Any = None,
+        response: str | Path | ResponseProfile | Sequence[Any] | None = None,
         disturbance: str | Disturbance | None = None,
         disturbance_params: dict[str, Any] | None = None,
         loss: float | Sequence[float] = 0.0,
@@ -183,6 +197,7 @@ class MockSwarm:
         jitter_ms: float | Sequence[float] = 0.0,
         seed: int | None = 0,
         params: dict[str, float] | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         if spawn is not None:
             spawn_arr = np.asarray(spawn, dtype=float).reshape(-1, 3)
@@ -216,15 +231,27 @@ class MockSwarm:
         self.physics_rate = float(physics_rate)
         self.h = 1.0 / self.physics_rate
         self.supervisor_dt = 1.0 / supervisor_rate
-        pp = plant or PlantParams(a_max=10.0, lag=0.0, ground=True)
-        self.plant_params = dataclasses.replace(pp, ground=True)  # the mock always has a ground
+        # ``plant``: any object with a_max and lag (a gcs_ptpf.plant.PlantParams, a mission's
+        # plant, IdealLimits); only the ideal response profile uses them.
+        pp = plant if plant is not None else IdealLimits()
+        if dataclasses.is_dataclass(pp) and hasattr(pp, "ground"):
+            pp = dataclasses.replace(pp, ground=True)  # the mock always has a ground
+        self.plant_params = pp
+        self.responses = self._make_responses(response, float(pp.a_max), float(pp.lag))
         self.disturbance = self._make_disturbance(disturbance, disturbance_params or {}, seed)
-        self.plant = Plant(self.spawn.copy(), None, self.plant_params, self.disturbance)
-        # The first Plant.step may compile kernels (gcs_ptpf.core.jit): do it on a scratch copy
-        # now, not on the clock, or the first real step stalls the loop.
-        Plant(self.spawn.copy(), None, self.plant_params, self.disturbance).step(
-            np.zeros((n, 3)), 0.0, self.h)
-        self.ctl = ControlBank(n, brake_accel=self.plant_params.a_max)
+        # The vehicles' airframes (the mock's own model; named ``plant`` for old callers).
+        self.dynamics = VehicleDynamics(self.spawn.copy(), None, self.responses,
+                                        self.disturbance, self.physics_rate, ground=True)
+        self.plant = self.dynamics
+        self.ctl = ControlBank(n, brake_accel=float(pp.a_max))
+        for prof in {id(r): r for r in self.responses}.values():
+            self.ctl.configure(prof, [i for i, r in enumerate(self.responses) if r is prof])
+        self.dynamics.armed_t = self.ctl.armed_t  # shared: arming starts the spool-up
+        # One controller rate for the swarm: the fastest any profile asks (0 = every step).
+        rates = [r.ctrl_rate if r.ctrl_rate > 0 else self.physics_rate for r in self.responses]
+        self._ctrl_every = max(1, round(self.physics_rate / max(rates)))
+        self._ctrl_dt = self._ctrl_every * self.h
+        self._u = np.zeros((n, 3))
         self.watch = WatchBank(n)
         self.vehicles = [
             make_vehicle(d, i, s, self.spawn[i], self.ctl, self.watch, self.origin)
@@ -257,6 +284,12 @@ class MockSwarm:
                      self.counters[i], self._send, self._kin, self._state, self._reboot_later)
             for i in range(n)
         ]
+        # MAVLink 2 signing (``--signing-key``): frames out signed, frames in verified.
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
+        self.signers = [FrameSigner(signing_key) for _ in range(n)] if signing_key else None
+        for ep in self.endpoints:
+            ep.set_signing(signing_key)
         # Transport.
         self.bind = bind
         self.target_host = target_host
@@ -305,6 +338,26 @@ class MockSwarm:
         return cls(**kwargs)
 
     # --- construction helpers -----------------------------------------------------------------
+
+    def _make_responses(self, response: Any, a_max: float, lag: float) -> list[ResponseProfile]:
+        if response is None:
+            specs: list[Any] = [default_profile_name(d) for d in self.dialects]
+        else:
+            specs = _per_vehicle(response, self.count, "response")
+        cache: dict[str, ResponseProfile] = {}
+        out = []
+        for spec, dialect in zip(specs, self.dialects, strict=True):
+            if spec is None:
+                spec = default_profile_name(dialect)
+            key = spec.name if isinstance(spec, ResponseProfile) else str(spec)
+            prof = spec if isinstance(spec, ResponseProfile) else cache.get(key)
+            if prof is None:
+                prof = load_profile(spec)
+            if prof.ideal:
+                prof = prof.with_plant(a_max, lag)
+            cache[key] = prof
+            out.append(prof)
+        return out
 
     def _make_disturbance(
         self, d: str | Disturbance | None, params: dict[str, Any], seed: int | None
@@ -613,9 +666,10 @@ class MockSwarm:
             for k in self._reboots:
                 self._reboot(k)
             self._reboots.clear()
-        p = self.plant
-        u = self.ctl.command(p.P, p.Q)
-        p.step(u, t, self.h)
+        p = self.dynamics
+        if self._steps % self._ctrl_every == 0:
+            self._u = self.ctl.command(p.P, p.Q, p.accel, self._ctrl_dt, p.P[:, 2] <= GROUND_EPS)
+        p.step(self._u, t, self.h, idle=self.ctl.idle)
         self._steps += 1
         self.t = self._steps * self.h
 
@@ -673,6 +727,8 @@ class MockSwarm:
         self._transmit(i, buf)
 
     def _transmit(self, i: int, buf: bytes) -> None:
+        if self.signers is not None:
+            buf = self.signers[i].sign(buf)
         c = self.counters[i]
         c.tx_messages += 1
         u = self.udp[i]

@@ -94,7 +94,7 @@ VEL_LIMIT = 100.0  # m/s
 ACC_LIMIT = 100.0  # m/s^2
 YAW_RATE_LIMIT = 100.0  # rad/s
 
-#: Ground contact: the Plant clamps z to exactly 0 on the ground.
+#: Ground contact: the airframe (sitl_mock.dynamics) clamps z to exactly 0 on the ground.
 GROUND_EPS = 1e-6
 #: Speed below which a braking vehicle latches its hold position (m/s).
 STOPPED_SPEED = 0.05
@@ -633,6 +633,7 @@ class MockVehicle:
 
     def _arm(self, t: float, kin: Kin) -> None:
         self.armed = True
+        self.ctl.armed_t[self.index] = t  # the airframe spools up from here
         self.changed = True
         self.has_flown = not kin.on_ground
         self.home = kin.pos.copy()

@@ -12,8 +12,17 @@ zenoh = pytest.importorskip("zenoh")
 from pathlib import Path  # noqa: E402
 
 from gcs_ptpf.core.filters import FilterMessage  # noqa: E402
-from gcs_ptpf.core.law import AgentLaw, FormationLaw  # noqa: E402
-from gcs_ptpf.distributed import WIRE, ZenohAgent, decode, encode, loopback_config  # noqa: E402
+from gcs_ptpf.core.law import AgentLaw, FormationLaw, StateMessage  # noqa: E402
+from gcs_ptpf.distributed import (  # noqa: E402
+    STATE_WIRE,
+    WIRE,
+    ZenohAgent,
+    decode,
+    decode_state,
+    encode,
+    encode_state,
+    loopback_config,
+)
 from gcs_ptpf.mission import load_mission  # noqa: E402
 from gcs_ptpf.plant import Plant  # noqa: E402
 
@@ -37,6 +46,13 @@ def test_wire_round_trip_and_refusals() -> None:
     bad = FilterMessage(np.full((4, 3), np.nan))
     with pytest.raises(ValueError, match="non-finite"):
         decode(encode(1, 0, bad))
+    st = StateMessage(np.array([1.0, 2, 3]), np.array([-1.0, 0.5, 0]))
+    tick, agent, back_st = decode_state(encode_state(7, 2, st))
+    assert (tick, agent) == (7, 2) and len(encode_state(7, 2, st)) == STATE_WIRE.size == 60
+    np.testing.assert_array_equal(back_st.position, st.position)
+    np.testing.assert_array_equal(back_st.velocity, st.velocity)
+    with pytest.raises(ValueError, match="60 bytes"):
+        decode_state(b"\0" * 10)
 
 
 @pytest.mark.network
@@ -68,6 +84,8 @@ def test_agents_on_two_zenoh_sessions_match_the_vectorised_law() -> None:
             obs = mission.obstacles.at(t)
             want = ref.step(t, plant.P, plant.Q, obs)
             got = np.zeros((cfg.count, 3))
+            for i, ag in enumerate(agents):  # each publishes its state as its sample comes in
+                ag.publish_state(k, plant.P[i], plant.Q[i])
             for i, ag in enumerate(agents):
                 out, lag = ag.step(k, t, plant.P[i], plant.Q[i], obs)
                 got[i] = out.u[0]

@@ -134,3 +134,19 @@ def test_non_finite_values_decode_as_they_are(value: float) -> None:
     assert isinstance(f, Frame)
     _t, pos, _vel = decode_local_position_ned(f.payload)
     assert pos[0] != pos[0] if math.isnan(value) else pos[0] == value
+
+
+@settings(max_examples=200, deadline=None)
+@given(seq=st.integers(0, 255), t=st.integers(0, 2**32 - 1), mask=st.sampled_from([3072, 3079, 3135]),
+       vals=st.lists(f32, min_size=9, max_size=9))
+def test_setpoint_with_position_and_velocity_equals_pymavlink(seq: int, t: int, mask: int,
+                                                              vals: list[float]) -> None:
+    from gcs_ptpf.mavlink.wire import pack_setpoint
+
+    mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    mav.seq = seq
+    msg = mav.set_position_target_local_ned_encode(t, 3, 1, 1, mask, *vals, 0.0, 0.0)
+    want = msg.pack(mav)
+    got = pack_setpoint(seq, 255, 190, 3, t, 1, mask, tuple(vals[0:3]), tuple(vals[3:6]),
+                        tuple(vals[6:9]))
+    assert got == want

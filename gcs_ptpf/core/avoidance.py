@@ -60,6 +60,13 @@ class AvoidanceParams:
     rel_speed_eps: float = 1e-6
     form: str = "bounded"  # "bounded" or "printed-experimental"
     sigma_epsilon: float = 0.05  # the printed form's sigma-norm parameter (9)
+    # Vehicle-vehicle avoidance (gcs_ptpf/core/separation.py, docs/separation.md): the other
+    # vehicles are moving obstacles of radius ``separation`` (centre distance wanted).
+    vehicles: bool = True
+    separation: float = 1.5  # m, vehicles.separation
+    vehicle_margin: float = 1.5  # m: active when the predicted miss < separation + this
+    vehicle_cap: float = 10.0  # m/s^2: bound on the sum of a vehicle's vehicle pushes
+    vehicle_lateral: float = 0.5  # weight of the sidestep to the right of the line of sight
 
     def __post_init__(self) -> None:
         if not self.dis_saf > 0:
@@ -70,6 +77,15 @@ class AvoidanceParams:
             raise ValueError("avoidance.a_brake must be > 0")
         if not 0 < self.min_clearance < self.dis_saf:
             raise ValueError("avoidance.min_clearance must be in (0, dis_saf)")
+        if self.vehicles:
+            if not self.separation > 0:
+                raise ValueError("vehicles.separation must be > 0")
+            if not self.vehicle_margin > self.min_clearance:
+                raise ValueError("avoidance.vehicle_margin must be > avoidance.min_clearance")
+            if not 0 < self.vehicle_cap < math.inf:
+                raise ValueError("avoidance.vehicle_cap must be finite and > 0")
+            if not self.vehicle_lateral >= 0:
+                raise ValueError("avoidance.vehicle_lateral must be >= 0")
         if self.form not in ("bounded", "printed-experimental"):
             raise ValueError(
                 f"avoidance.form must be 'bounded' or 'printed-experimental', got {self.form!r}"
@@ -93,6 +109,18 @@ def avoidance_constants(params: AvoidanceParams) -> NDArray[np.float64]:
     """The kernels' constant vector [dis_saf, horizon, a_brake, min_clearance, eps, sigma_eps]."""
     return np.array([params.dis_saf, params.horizon, params.a_brake, params.min_clearance,
                      params.rel_speed_eps, params.sigma_epsilon])
+
+
+def vehicle_constants(params: AvoidanceParams | None) -> NDArray[np.float64]:
+    """The vehicle-avoidance constant vector ``vc`` of :mod:`gcs_ptpf.core.separation`
+    ([on, separation, margin, horizon, a_brake, min_clearance, eps, cap, lateral, loops]); off
+    when ``params`` is None or ``params.vehicles`` is false; ``loops`` (0 here) is set by a
+    caller that runs the compiled twin."""
+    if params is None:
+        return np.array([0.0, 1.5, 1.0, 0.0, 10.0, 0.1, 1e-6, 10.0, 0.0, 0.0])
+    return np.array([1.0 if params.vehicles else 0.0, params.separation, params.vehicle_margin,
+                     params.horizon, params.a_brake, params.min_clearance, params.rel_speed_eps,
+                     params.vehicle_cap, params.vehicle_lateral, 0.0])
 
 
 @kernel

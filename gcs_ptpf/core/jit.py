@@ -96,6 +96,12 @@ def choose(fn: F, n: int) -> F:
     return fast(fn) if ENABLED and n <= SMALL_N else fn
 
 
+def compiled(n: int) -> bool:
+    """Whether :func:`choose` gives the compiled twin for ``n`` vehicles (a kernel with an
+    element-loop form for the twin, e.g. the vehicle push, is told so by its caller)."""
+    return ENABLED and n <= SMALL_N
+
+
 def backend(n: int | None = None) -> str:
     """'numba <version>' or 'numpy' (for benchmarks and metrics)."""
     if ENABLED and _numba is not None and (n is None or n <= SMALL_N):

@@ -3,8 +3,10 @@
 :class:`FormationLaw` is what every driver calls (the offline simulator, the live MAVLink loop,
 the log replay): given mission time and the vehicles' mission-frame states it returns each
 vehicle's saturated acceleration command and every intermediate term. :class:`AgentLaw` is
-the same law for one agent that knows only its own state and its in-neighbours' filter messages,
-for the distributed mode; both compute the same numbers (tests/core/test_law.py).
+the same law for one agent that knows only its own state, its in-neighbours' filter messages
+and (for vehicle-vehicle avoidance, docs/separation.md) the other vehicles' states it receives,
+for the distributed mode; both compute the same numbers (tests/core/test_core_filters.py,
+tests/core/test_core_separation.py).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from gcs_ptpf.core.avoidance import (
     avoidance_constants,
     printed_avoidance_kernel,
     repulsion_kernel,
+    vehicle_constants,
 )
 from gcs_ptpf.core.controller import (
     ControllerParams,
@@ -38,8 +41,9 @@ from gcs_ptpf.core.filters import (
     reference_table,
     substep_count,
 )
-from gcs_ptpf.core.jit import choose, kernel
+from gcs_ptpf.core.jit import choose, compiled, kernel
 from gcs_ptpf.core.reference import Reference
+from gcs_ptpf.core.separation import vehicle_repulsion_kernel
 from gcs_ptpf.core.topology import Graph
 
 
@@ -82,6 +86,15 @@ class Obstacles:
 
 
 @dataclass(frozen=True)
+class StateMessage:
+    """One vehicle's mission-frame position and velocity (3,) each: what the per-agent law needs
+    of the other vehicles for vehicle-vehicle avoidance (the vectorised law has them all)."""
+
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class LawConfig:
     """Everything the law needs, already validated (built from a mission file)."""
 
@@ -95,6 +108,9 @@ class LawConfig:
     gamma: NDArray[np.float64]  # (N, 3) velocity offsets
     avoidance: AvoidanceParams | None = None
     filter_initial: str = "reference"
+    #: (N,) group of each vehicle (vehicles of different groups never see each other: the Monte
+    #: Carlo batch's independent copies); None: one group
+    groups: NDArray[np.int64] | None = None
 
     @property
     def count(self) -> int:
@@ -127,10 +143,18 @@ def command_kernel(
     P: NDArray, Q: NDArray, q1: NDArray, q2: NDArray, delta: NDArray, gamma: NDArray,
     rho1: NDArray, rho2: NDArray, K1: NDArray, K2: NDArray, v_max: float, feedforward: bool,
     a_max: float, avoid_form: int, K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray,
-    radius: NDArray, a_printed: float, terms: NDArray, u_av: NDArray,
+    radius: NDArray, a_printed: float, terms: NDArray, u_av: NDArray, ids: NDArray,
+    grp: NDArray, Pn: NDArray, Qn: NDArray, idn: NDArray, grpn: NDArray, vc: NDArray,
+    delta_all: NDArray,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
     """(15)-(19) and saturation given the filter outputs: ``(u, |u| raw, saturated, nonfinite,
-    active pairs)``; ``terms`` (7, N, 3) and ``u_av`` (N, 3) are filled in place."""
+    active pairs)``; ``terms`` (7, N, 3) and ``u_av`` (N, 3) are filled in place.
+
+    The rows (states P, Q; ids, groups) are also pushed off the other vehicles (states Pn, Qn;
+    ids idn, groups grpn; a row may be among them, it is skipped by id; ``delta_all`` every
+    vehicle's formation offset, by id) when ``vc[0]`` is on
+    (:func:`~gcs_ptpf.core.separation.vehicle_repulsion_kernel`); ``u_av`` is the whole
+    avoidance term, obstacles plus vehicles."""
     control_kernel(P, Q, q1, q2, delta, gamma, rho1, rho2, K1, K2, v_max, feedforward, terms)
     u = terms[6].copy()
     n, m = P.shape[0], P_ob.shape[0]
@@ -147,6 +171,11 @@ def command_kernel(
                                               a_printed)
         u_av[:] = ua
         u = u + ua
+    if vc[0] > 0.5 and avoid_form != AVOID_NONE:
+        uv, _cnt = vehicle_repulsion_kernel(P, Q, ids, grp, Pn, Qn, idn, grpn, K3, vc, delta,
+                                            delta_all)
+        u_av += uv
+        u = u + uv
     u_sat, norm, saturated, nonfinite = saturate_kernel(u, a_max)
     return u_sat, norm, saturated, nonfinite, active
 
@@ -158,16 +187,17 @@ def law_kernel(
     P: NDArray, Q: NDArray, delta: NDArray, gamma: NDArray, rho1: NDArray, rho2: NDArray,
     K1: NDArray, K2: NDArray, v_max: float, feedforward: bool, a_max: float, avoid_form: int,
     K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, a_printed: float,
-    terms: NDArray, u_av: NDArray,
+    terms: NDArray, u_av: NDArray, ids: NDArray, grp: NDArray, vc: NDArray,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
     """One tick of the whole law for all agents: advance the filters (12)-(14') over the
-    sub-steps in ``ref`` (none: no advance), then :func:`command_kernel`."""
+    sub-steps in ``ref`` (none: no advance), then :func:`command_kernel` (every vehicle sees
+    every other of its group)."""
     if ref.shape[0] > 0:
         nb = neighbour_sums(F, idx, w)
         filter_substeps(F, nb, D, b, ref, Fb, fc, hf)
     return command_kernel(P, Q, F[0], F[1], delta, gamma, rho1, rho2, K1, K2, v_max,
                           feedforward, a_max, avoid_form, K3, ac, P_ob, Q_ob, radius, a_printed,
-                          terms, u_av)
+                          terms, u_av, ids, grp, P, Q, ids, grp, vc, delta)
 
 
 class LawArrays:
@@ -199,6 +229,17 @@ class LawArrays:
             self.ac = avoidance_constants(av)
         self.a_printed = self.a_max if np.isfinite(self.a_max) else (
             av.a_brake if av is not None else 10.0)
+        n = cfg.count
+        self.ids = np.arange(n, dtype=np.int64)
+        self.groups = (np.zeros(n, dtype=np.int64) if cfg.groups is None
+                       else np.ascontiguousarray(cfg.groups, dtype=np.int64))
+        self.vc = vehicle_constants(av)  # array form (numpy)
+        self.vc_loops = self.vc.copy()
+        self.vc_loops[9] = 1.0  # element loops (the compiled twin)
+
+    def vc_for(self, n: int) -> NDArray[np.float64]:
+        """The vehicle constants for a kernel :func:`choose`-n for ``n`` vehicles."""
+        return self.vc_loops if compiled(n) else self.vc
 
 
 class FormationLaw:
@@ -212,12 +253,32 @@ class FormationLaw:
         self._no_obstacles = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
         self._no_ref = np.zeros((0, 2, 3))
         self._rho_at: tuple[float, NDArray, NDArray] | None = None
+        n = config.count
+        #: the latest state given for each vehicle, and those of the previous tick (what
+        #: :meth:`command_rows` pushes off from); NaN: not known yet, pairs with nothing
+        self.known_P = np.full((n, 3), np.nan)
+        self.known_Q = np.zeros((n, 3))
+        self.prev_P = np.full((n, 3), np.nan)
+        self.prev_Q = np.zeros((n, 3))
+        self._tick = -np.inf
 
     def start(self, t0: float = 0.0) -> None:
         self.state = FilterState.initial(
             self.config.count, self.config.reference, t0, self.config.filter_initial
         )
         self.t_filter = t0
+        self.known_P[:] = np.nan
+        self.known_Q[:] = 0.0
+        self.prev_P[:] = np.nan
+        self.prev_Q[:] = 0.0
+        self._tick = -np.inf
+
+    def _roll(self, t: float) -> None:
+        """A new tick: the states given so far become the previous tick's."""
+        if t != self._tick:
+            self.prev_P[:] = self.known_P
+            self.prev_Q[:] = self.known_Q
+            self._tick = t
 
     def step(
         self,
@@ -259,10 +320,13 @@ class FormationLaw:
         u, norm, sat, nonf, active = choose(law_kernel, n)(
             F, a.idx, a.w, a.D, a.b, ref, a.Fb, a.fc, hf, P, Q, a.delta, a.gamma, rho1, rho2,
             a.K1, a.K2, a.v_max, a.feedforward, a.a_max, a.avoid_form, a.K3, a.ac,
-            P_ob, Q_ob, radius, a.a_printed, terms, u_av,
+            P_ob, Q_ob, radius, a.a_printed, terms, u_av, a.ids, a.groups, a.vc_for(n),
         )
         if ref.shape[0]:
             self.t_filter = t
+        self._roll(t)
+        self.known_P[:] = P
+        self.known_Q[:] = Q
         return LawOutput(t, u, ControlTerms(terms), rho1, rho2, F[0].copy(), F[1].copy(), u_av,
                          active, nonf, sat, norm)
 
@@ -274,6 +338,7 @@ class FormationLaw:
         if self.state is None:
             self.start(t)
         assert self.state is not None
+        self._roll(t)
         dt = t - self.t_filter
         if dt <= 0:
             return
@@ -291,7 +356,11 @@ class FormationLaw:
     ) -> LawOutput:
         """(15)-(19) for the vehicles ``rows`` only, on their states (len(rows), 3), with the
         filters as they are (see :meth:`advance`). Each row's command depends only on its own
-        state, so any grouping of the vehicles gives the same numbers as one :meth:`step`."""
+        state and, for vehicle avoidance, on the other vehicles' states of the previous tick
+        (the last given for each), whatever the grouping and order of this tick's rows: so a
+        replay reproduces the live loop's numbers from the telemetry alone. That is one tick of
+        staleness against :meth:`step` (which pushes off this tick's states): the same numbers
+        when the vehicles hold still, within a tick's motion otherwise."""
         assert self.state is not None
         cfg, a = self.config, self.arrays
         F = self.state.data
@@ -304,10 +373,17 @@ class FormationLaw:
         u_av = np.empty((k, 3))
         q1 = F[0][rows]
         q2 = F[1][rows]
-        u, norm, sat, nonf, active = choose(command_kernel, k)(
-            np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float), q1, q2,
+        Pr = np.ascontiguousarray(P, dtype=float)
+        Qr = np.ascontiguousarray(Q, dtype=float)
+        self._roll(t)
+        self.known_P[rows] = Pr
+        self.known_Q[rows] = Qr
+        nk = max(k, self.known_P.shape[0])
+        u, norm, sat, nonf, active = choose(command_kernel, nk)(
+            Pr, Qr, q1, q2,
             a.delta[rows], a.gamma[rows], rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward, a.a_max,
-            a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av,
+            a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av, a.ids[rows], a.groups[rows],
+            self.prev_P, self.prev_Q, a.ids, a.groups, a.vc_for(nk), a.delta,
         )
         return LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
 
@@ -344,9 +420,12 @@ class AgentLaw:
         Q: ArrayLike,
         messages: dict[int, FilterMessage],
         obstacles: Obstacles | None = None,
+        states: dict[int, StateMessage] | None = None,
     ) -> tuple[LawOutput, FilterMessage]:
         """Advance the own filter to ``t`` with the neighbours' last messages, then control.
 
+        ``states``: the other vehicles' states received (agent index -> message), for vehicle
+        avoidance; with every vehicle's state of this tick the command is the vectorised law's.
         Returns the output (arrays of one row) and the message to publish.
         """
         if self.message is None:
@@ -369,10 +448,16 @@ class AgentLaw:
         u_av = np.empty((1, 3))
         q1 = m.data[0:1].copy()
         q2 = m.data[1:2].copy()
+        others = sorted(j for j in (states or {}) if j != self.index)
+        Pn = np.array([states[j].position for j in others], dtype=float).reshape(-1, 3)  # type: ignore[index]
+        Qn = np.array([states[j].velocity for j in others], dtype=float).reshape(-1, 3)  # type: ignore[index]
+        idn = np.array(others, dtype=np.int64)
         u, norm, sat, nonf, active = choose(command_kernel, 1)(
             np.asarray(P, dtype=float).reshape(1, 3), np.asarray(Q, dtype=float).reshape(1, 3),
             q1, q2, self.delta, self.gamma, rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward,
             a.a_max, a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av,
+            a.ids[self.index : self.index + 1], a.groups[self.index : self.index + 1], Pn, Qn, idn,
+            a.groups[idn], a.vc_for(1), a.delta,
         )
         out = LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
         return out, m

@@ -50,6 +50,22 @@ def warm_up() -> float:
         plant = Plant(P, None, PlantParams(a_max=10.0, lag=0.05, ground=ground), PaperDisturbance(n))
         plant.step(np.zeros((n, 3)), 0.0, 0.001)
         plant.hold(np.zeros((n, 3)), 0.0, 0.001, 20)
+    # the response plant and the setpoint modes (live loop's shaper), each compiled path once
+    from dataclasses import replace as _replace
+
+    from gcs_ptpf.live.setpoint import SetpointShaper
+    from gcs_ptpf.plant import ResponsePlant
+    from gcs_ptpf.response import PROFILES
+
+    rp = ResponsePlant(P, [PROFILES["px4"]] * n, 0.001, 10.0, ground=True)
+    rp.step(np.zeros((3, n, 3)), 2, 0.0)
+    for setpoint, predict in (("position+velocity+accel", False), ("accel", True)):
+        m = _replace(mission, flight=_replace(mission.flight, setpoint=setpoint, predict=predict),
+                     vehicles=_replace(mission.vehicles, response=(PROFILES["px4"],) * n))
+        sh = SetpointShaper(m, n, 0.02)
+        rows = np.arange(n)
+        sh.law_state(rows, P, Q)
+        sh.commit(rows, np.zeros((n, 3)))
     _ = (LineReference, DEFAULT_ORIGIN)
     return time.perf_counter() - t0
 

@@ -12,8 +12,10 @@ from the mission's ``[check]`` section or the command line) and reports:
    (``e2(0) = Q(0) - v(0) - gamma``, with ``v(0)`` from (18));
 3. authority: the envelopes' fastest shrink against what the vehicle can do, ``|u(0)|`` and the
    peak command of a simulated flight against ``a_max``;
-4. the graph (Assumption 1, Lemma 1) and the room the position envelope leaves for dodging;
-5. a closed-loop simulation of the mission as flown: violations, final errors, collisions.
+4. the graph (Assumption 1, Lemma 1), the room the position envelope leaves for dodging and
+   the formation's spacing against ``vehicles.separation`` (docs/separation.md);
+5. a closed-loop simulation of the mission as flown: violations, final errors, collisions
+   (with the other vehicles too) and the predicted minimum separation between vehicles.
 
 The verdict is "flyable" only if every check passes. See docs/sampled-design.md.
 """
@@ -28,9 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.core.envelope import barrier
-from gcs_ptpf.design.sampled_loop import AxisLoop, worst_case_radius
+from gcs_ptpf.core.setpoint import predictor_length, predictor_weights
+from gcs_ptpf.design.sampled_loop import AxisLoop, Prediction, worst_case_radius
 from gcs_ptpf.mission import CheckSpec, Mission
 from gcs_ptpf.plant import PlantParams
+from gcs_ptpf.response import ResponseModel
 
 AXES = "XYZ"
 
@@ -52,6 +56,8 @@ class CheckReport:
     axes: list[AxisLoop]
     findings: list[Finding]
     simulation: dict[str, Any] | None
+    response: str = "legacy plant"
+    setpoint: str = "accel"
 
     @property
     def flyable(self) -> bool:
@@ -67,7 +73,8 @@ class CheckReport:
         return {
             "mission": self.mission,
             "platform": {"rate": self.platform.rate, "a_max": self.platform.a_max,
-                         "lag": self.platform.lag, "delay_steps": self.platform.delay_steps},
+                         "lag": self.platform.lag, "delay_steps": self.platform.delay_steps,
+                         "response": self.response, "setpoint": self.setpoint},
             "verdict": self.verdict,
             "flyable": self.flyable,
             "axes": [
@@ -120,6 +127,55 @@ def as_flown(mission: Mission, platform: CheckSpec) -> Mission:
                    law=replace(mission.law, controller=ctrl), delay_steps=platform.delay_steps)
 
 
+@dataclass(frozen=True)
+class LoopModel:
+    """What one axis' linearised loop sees: lag, delay in samples and the predictor, if any."""
+
+    what: str  # "vehicle" (the law's loop runs through the vehicle) or "reference"
+    lag: NDArray[np.float64]  # (3,) s
+    delay: NDArray[np.int64]  # (3,) samples
+    pred: list[Prediction | None]
+
+
+def loop_model(mission: Mission, platform: CheckSpec) -> LoopModel:
+    """The loop the law closes, per axis, from the mission's response and setpoint mode.
+
+    Without ``[vehicles.response]``: the platform's lag and delay (``[check]``). With it, in
+    ``accel`` mode the law's loop runs through the vehicle: the response's lag (worst vehicle)
+    and its dead time rounded up to whole samples on top of the transport delay, with the
+    predictor when ``flight.predict``. In the reference modes the law closes its loop on the
+    reference the ground station integrates (an exact double integrator, no delay); how well the
+    vehicle follows it is judged by the simulated flight on the response.
+    """
+    h = 1.0 / platform.rate
+    models = mission.vehicles.response
+    fl = mission.flight
+    if models is None:
+        lag = np.full(3, platform.lag)
+        delay = np.full(3, platform.delay_steps, dtype=np.int64)
+        tau = lag + delay * h
+    elif fl.setpoint != "accel":
+        return LoopModel("reference", np.zeros(3), np.zeros(3, dtype=np.int64), [None] * 3)
+    else:
+        lag = np.max([m.lag_s for m in models], axis=0)
+        dead = np.max([m.dead_time_s for m in models], axis=0)
+        delay = platform.delay_steps + np.ceil(dead / h - 1e-9).astype(np.int64)
+        tau = np.max([m.effective_delay() for m in models], axis=0)
+    preds: list[Prediction | None] = [None] * 3
+    if fl.predict and tau.any():
+        length = predictor_length(tau, h)
+        wP, wQ = predictor_weights(tau.reshape(1, 3), h, length)
+        preds = [(float(tau[k]), wP[:, 0, k], wQ[:, 0, k]) for k in range(3)]
+    return LoopModel("vehicle", lag, delay, preds)
+
+
+def _response_text(models: tuple[ResponseModel, ...] | None) -> str:
+    if models is None:
+        return "legacy plant"
+    names = sorted({m.name for m in models})
+    return f"response {'/'.join(names)}"
+
+
 def initial_velocity_error(mission: Mission) -> NDArray[np.float64]:
     """e2(0) = Q(0) - v(0) - gamma (15) with Q(0) = 0 and v(0) from (18): (N, 3)."""
     law = mission.law
@@ -140,8 +196,11 @@ def check_mission(
     platform: CheckSpec | None = None,
     *,
     simulate_flight: bool = True,
+    figure: Any = None,
 ) -> CheckReport:
-    """Run every check of the module doc on ``mission`` as flown on ``platform``."""
+    """Run every check of the module doc on ``mission`` as flown on ``platform``.
+
+    ``figure``: a path to draw the simulated flight's vehicle separation to (a PNG)."""
     p = platform or mission.check
     law = mission.law
     ctrl = law.controller
@@ -156,9 +215,10 @@ def check_mission(
     rho1 = law.position_envelope.rho(ts)
     rho2 = law.velocity_envelope.rho(ts)
     h = 1.0 / p.rate
+    lm = loop_model(mission, p)
     axes = [
         worst_case_radius(AXES[k], float(ctrl.K1[k]), float(ctrl.K2[k]), rho1[:, k], rho2[:, k],
-                          v_lim, a_lim, h, p.lag, p.delay_steps)
+                          v_lim, a_lim, h, float(lm.lag[k]), int(lm.delay[k]), pred=lm.pred[k])
         for k in range(3)
     ]
     for a in axes:
@@ -171,8 +231,18 @@ def check_mission(
             detail = (f"axis {a.axis}: worst spectral radius {a.worst_radius:.4f} at k1 = {a.worst_k1:.3g},"
                       f" k2 = {a.worst_k2:.3g} 1/s (saturation edges |xi1| = {a.xi1_edge:.3f},"
                       f" |xi2| = {a.xi2_edge:.3f}); {a.radius_at_zero:.4f} at xi = 0, rho = rho_inf")
+        k = AXES.index(a.axis)
+        detail += (f"; loop through the {lm.what}: lag {lm.lag[k]:.3g} s, delay {lm.delay[k]} "
+                   f"sample(s){', predicted' if lm.pred[k] is not None else ''}")
         findings.append(Finding(f"sampled loop {a.axis}", a.stable, detail,
-                                {"worst_radius": a.worst_radius}))
+                                {"worst_radius": a.worst_radius, "lag": float(lm.lag[k]),
+                                 "delay_samples": int(lm.delay[k])}))
+    if mission.vehicles.response is not None:
+        axy = min(m.a_xy_max for m in mission.vehicles.response)
+        findings.append(Finding(
+            "tilt authority", a_lim <= 1.1 * axy,
+            f"the law commands up to {a_lim:g} m/s^2; the vehicles' tilt limit allows "
+            f"{axy:.3g} m/s^2 horizontally (g tan(tilt_max))", {"a_max": a_lim, "a_xy_max": axy}))
 
     # 2. Initial conditions.
     e1 = mission.initial_errors()
@@ -229,12 +299,14 @@ def check_mission(
             "repulsion never overrides) must leave room to clear a bird crossing a slot",
             {"room": room}))
 
+    findings.append(formation_spacing(mission))
+
     # 5. Closed-loop simulation as flown.
     sim = None
     if simulate_flight:
         from gcs_ptpf.sim.simulator import simulate
 
-        res = simulate(as_flown(mission, p), record=False)
+        res = simulate(as_flown(mission, p), record=figure is not None)
         m = res.metrics
         raw_peak = float(m.get("raw_peak_accel") or m["peak_accel"])
         sim = {
@@ -242,19 +314,86 @@ def check_mission(
             "max_xi1": m["max_xi1"], "max_xi2": m["max_xi2"], "peak_accel": m["peak_accel"],
             "raw_peak_accel": raw_peak, "verdict": m["verdict"],
             "saturated_samples": int(sum(v["saturated_samples"] for v in m["vehicles"])),
+            "saturated_fraction": m.get("saturated_fraction"),
+            "min_separation": m["min_separation"], "min_separation_pair": m["min_separation_pair"],
+            "min_separation_t": m["min_separation_t"],
+            "separation_violations": m["separation_violations"],
+            "vehicle_collisions": m["vehicle_collisions"],
+            "chatter_rms_jerk": m.get("chatter_rms_jerk"),
         }
         v = m["verdict"]
         findings.append(Finding(
             "simulated flight", bool(v["envelopes_held"] and v["settled_within_rho_inf"]
-                                     and v["collision_free"] and v["all_finite"]),
-            f"{m['violations']} envelope violations, {m['collisions']} collision samples, max xi1 = "
+                                     and v["collision_free"] and v["all_finite"]
+                                     and v.get("not_oscillating", True)),
+            f"{m['violations']} envelope violations, {m['collisions']} collision samples "
+            f"(+ {m['vehicle_collisions']} vehicle-vehicle), max xi1 = "
             f"{m['max_xi1']:.3f}, max xi2 = {m['max_xi2']:.3f}, settled within rho_inf: "
-            f"{v['settled_within_rho_inf']}", sim))
+            f"{v['settled_within_rho_inf']}, saturated after settling: "
+            f"{_pct(m.get('saturated_fraction'))} (on {_response_text(mission.vehicles.response)},"
+            f" {mission.flight.setpoint} setpoints)", sim))
         findings.append(Finding(
             "predicted peak command", raw_peak <= p.a_max * 1.0001,
             f"peak |u| before saturation in the simulated flight = {raw_peak:.2f} m/s^2 against "
             f"a_max = {p.a_max:g} ({sim['saturated_samples']} saturated samples)", {"peak": raw_peak}))
-    return CheckReport(mission.name, p, axes, findings, sim)
+        findings.append(predicted_separation(mission, m))
+        if figure is not None and res.trajectory is not None:
+            from gcs_ptpf.figures import vehicle_separation
+
+            fig = vehicle_separation(res.trajectory, separation=mission.vehicles.separation,
+                                     vehicle_radius=mission.vehicles.radius,
+                                     airborne_height=mission.vehicles.airborne_height,
+                                     title=f"{mission.name}, design check")
+            fig.savefig(figure, dpi=110)
+    return CheckReport(mission.name, p, axes, findings, sim, _response_text(mission.vehicles.response),
+                       mission.flight.setpoint)
+
+
+def formation_spacing(mission: Mission) -> Finding:
+    """The settled formation against ``vehicles.separation``: the closest two slots, and whether
+    the envelopes (``rho1_inf`` on every axis) guarantee the separation once settled."""
+    d = mission.law.delta
+    sep = mission.vehicles.separation
+    n = d.shape[0]
+    if n < 2:
+        return Finding("formation spacing", True, "one vehicle", {})
+    gaps = np.linalg.norm(d[:, None] - d[None], axis=2) + np.diag(np.full(n, np.inf))
+    i, j = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+    g = float(gaps[i, j])
+    worst = g - 2.0 * float(np.linalg.norm(mission.law.position_envelope.rho_inf))
+    nums = [s.number for s in mission.vehicles.specs]
+    held = ("the envelopes guarantee it once settled" if worst >= sep else
+            f"once settled the envelopes allow {max(worst, 0.0):.2f} m; the simulated flight "
+            "decides")
+    return Finding(
+        "formation spacing", g >= sep,
+        f"closest slots: vehicles {nums[min(i, j)]} and {nums[max(i, j)]}, {g:.2f} m apart "
+        f"against vehicles.separation = {sep:g} m ({held})",
+        {"min_slot_distance": g, "separation": sep, "guaranteed_after_settling": worst >= sep})
+
+
+def predicted_separation(mission: Mission, m: dict[str, Any]) -> Finding:
+    """The simulated flight's minimum vehicle-vehicle distance against ``vehicles.separation``."""
+    sep = mission.vehicles.separation
+    ms = m.get("min_separation")
+    if ms is None:
+        return Finding("predicted separation", True, "no two vehicles airborne together", {})
+    a, b = m["min_separation_pair"]
+    on = mission.law.avoidance is not None and mission.law.avoidance.vehicles
+    return Finding(
+        "predicted separation", ms >= sep,
+        f"min centre distance in the simulated flight {ms:.2f} m (vehicles {a} and {b} at "
+        f"t = {m['min_separation_t']:.2f} s) against vehicles.separation = {sep:g} m; "
+        f"{m['separation_violations']} samples x pairs below it, {m['vehicle_collisions']} below "
+        f"2 radius = {2 * mission.vehicles.radius:g} m (vehicle avoidance "
+        f"{'on' if on else 'off'})",
+        {"min_separation": ms, "separation": sep,
+         "separation_violations": m["separation_violations"],
+         "vehicle_collisions": m["vehicle_collisions"]})
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
 
 
 def _vec(a: NDArray[np.float64]) -> str:
@@ -265,7 +404,8 @@ def format_report(report: CheckReport) -> str:
     """Plain-text report (the command renders it with rich when on a terminal)."""
     p = report.platform
     lines = [f"design check: {report.mission} as flown at {p.rate:g} Hz, |u| <= {p.a_max:g} m/s^2,"
-             f" lag {p.lag:g} s, delay {p.delay_steps} sample(s)"]
+             f" lag {p.lag:g} s, delay {p.delay_steps} sample(s), {report.response}, "
+             f"{report.setpoint} setpoints"]
     for f in report.findings:
         lines.append(f"  [{'ok' if f.ok else 'FAIL'}] {f.name}: {f.detail}")
     lines.append(f"verdict: {report.verdict}")

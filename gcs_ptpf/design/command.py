@@ -9,6 +9,7 @@ from pathlib import Path
 
 from gcs_ptpf.design.check import check_mission, format_report, platform_for
 from gcs_ptpf.mission import load_mission
+from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,15 +17,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, help="control rate to check at [Hz] (default: [check].rate)")
     parser.add_argument("--a-max", type=float, help="acceleration limit [m/s^2] (default: [check].a_max)")
     parser.add_argument("--lag", type=float, help="actuator lag time constant [s] (default: [check].lag)")
+    add_vehicle_arguments(parser)
     parser.add_argument("--delay", type=int, help="transport delay in control samples (default: [check])")
     parser.add_argument("--no-sim", action="store_true", help="skip the closed-loop simulation")
     parser.add_argument("--json", type=Path, help="also write the report as JSON here")
+    parser.add_argument("--figure", type=Path,
+                        help="draw the simulated flight's vehicle separation here (PNG)")
 
 
 def run(args: argparse.Namespace) -> int:
-    mission = load_mission(args.mission)
+    mission = apply_vehicle_arguments(load_mission(args.mission), args)
     platform = platform_for(mission, args.rate, args.a_max, args.lag, args.delay)
-    report = check_mission(mission, platform, simulate_flight=not args.no_sim)
+    if args.figure is not None:
+        args.figure.parent.mkdir(parents=True, exist_ok=True)
+    report = check_mission(mission, platform, simulate_flight=not args.no_sim,
+                           figure=None if args.no_sim else args.figure)
     _print(report)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

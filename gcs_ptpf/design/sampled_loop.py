@@ -44,12 +44,19 @@ def zoh_matrices(h: float, tau: float) -> tuple[NDArray[np.float64], NDArray[np.
     return phi, gam
 
 
+Prediction = tuple[float, NDArray[np.float64], NDArray[np.float64]]  # (tau, wP, wQ)
+
+
 def closed_loop_matrices(
-    k1: NDArray[np.float64], k2: NDArray[np.float64], h: float, tau: float, delay: int
+    k1: NDArray[np.float64], k2: NDArray[np.float64], h: float, tau: float, delay: int,
+    pred: Prediction | None = None,
 ) -> NDArray[np.float64]:
     """Closed-loop matrices (..., n, n) for arrays of local gains ``k1``, ``k2`` (same shape).
 
-    State ``[x_k, u_(k-1), ..., u_(k-delay)]``; with ``delay = 0`` the command acts at once.
+    State ``[x_k, u_(k-1), ..., u_(k-L)]`` with ``L = max(delay, len(wP))``; the command
+    ``u_(k-delay)`` acts on the plant (``delay = 0``: at once). With ``pred = (tau_p, wP, wQ)``
+    the law acts on the predicted state of :mod:`gcs_ptpf.core.setpoint`:
+    ``p + q tau_p + sum_j wP_j u_(k-1-j)``, ``q + sum_j wQ_j u_(k-1-j)``.
     """
     phi, gam = zoh_matrices(h, tau)
     nx = phi.shape[0]
@@ -59,16 +66,31 @@ def closed_loop_matrices(
     K = np.zeros((*shape, nx))
     K[..., 0] = k1 * k2
     K[..., 1] = k2
-    n = nx + delay
+    wlen = 0 if pred is None else len(pred[1])
+    if pred is not None:
+        K[..., 1] += k1 * k2 * pred[0]
+    L = max(delay, wlen)
+    n = nx + L
     A = np.zeros((*shape, n, n))
     A[..., :nx, :nx] = phi
-    if delay == 0:
+    if L == 0:
         A[..., :nx, :nx] -= gam[:, None] * K[..., None, :]
         return A
-    # x+ = Phi x + Gamma u_(k-delay); the queue shifts; the new command u_k = -K x_k enters.
-    A[..., :nx, n - 1] = gam
+    # x+ = Phi x + Gamma u_(k-delay); the queue shifts; the new command u_k = -K x_k (- the
+    # prediction's terms in the queue) enters.
+    if delay == 0:
+        A[..., :nx, :nx] -= gam[:, None] * K[..., None, :]
+    else:
+        A[..., :nx, nx + delay - 1] = gam
     A[..., nx, :nx] = -K
-    for j in range(1, delay):
+    if pred is not None:
+        for j in range(wlen):
+            A[..., nx, nx + j] -= k1 * k2 * pred[1][j] + k2 * pred[2][j]
+        if delay == 0:  # the command acting now also carries the prediction's terms
+            for j in range(wlen):
+                c = np.asarray(k1 * k2 * pred[1][j] + k2 * pred[2][j])
+                A[..., :nx, nx + j] -= c[..., None] * gam
+    for j in range(1, L):
         A[..., nx + j, nx + j - 1] = 1.0
     return A
 
@@ -121,6 +143,7 @@ def worst_case_radius(
     tau: float,
     delay: int,
     points: int = 24,
+    pred: Prediction | None = None,
 ) -> AxisLoop:
     """Worst spectral radius over every reachable local gain of one axis.
 
@@ -140,10 +163,10 @@ def worst_case_radius(
     m2 = np.geomspace(1.0, 1.0 / (1 - x2 * x2), points)
     G1 = (2 * K1 / r1)[:, None, None] * m1[None, :, None] * np.ones((1, 1, points))
     G2 = (2 * K2 / r2)[:, None, None] * m2[None, None, :] * np.ones((1, points, 1))
-    rad = spectral_radius(closed_loop_matrices(G1, G2, h, tau, delay))
+    rad = spectral_radius(closed_loop_matrices(G1, G2, h, tau, delay, pred))
     idx = np.unravel_index(int(np.argmax(rad)), rad.shape)
     r0 = float(spectral_radius(closed_loop_matrices(
-        np.array(2 * K1 / r1.min()), np.array(2 * K2 / r2.min()), h, tau, delay)))
+        np.array(2 * K1 / r1.min()), np.array(2 * K2 / r2.min()), h, tau, delay, pred)))
     return AxisLoop(
         axis=axis,
         k1_range=(float(G1.min()), float(G1.max())),
@@ -170,14 +193,14 @@ def critical_xi(K1: float, K2: float, rho1_inf: float, rho2_inf: float, h: float
 
 def gain_margin(K1: float, K2: float, rho1: NDArray[np.float64], rho2: NDArray[np.float64],
                 v_max: float, a_max: float, h: float, tau: float, delay: int,
-                points: int = 12, upper: float = 8.0) -> float:
+                points: int = 12, upper: float = 8.0, pred: Prediction | None = None) -> float:
     """Largest factor by which every reachable local gain may grow with the loop still stable.
 
     Scales both levels' gains together (saturation edges fixed); 1.0 means already unstable.
     """
     def stable(g: float) -> bool:
         a = worst_case_radius("-", K1 * g, K2 * g, rho1, rho2, v_max * g, a_max * g, h, tau, delay,
-                              points)
+                              points, pred)
         return a.worst_radius < 1.0 and not a.unbounded
 
     if not stable(1.0):

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from gcs_ptpf.core.envelope import Envelope, barrier
-from gcs_ptpf.design.check import CheckReport, check_mission, initial_velocity_error
+from gcs_ptpf.design.check import CheckReport, check_mission, initial_velocity_error, loop_model
 from gcs_ptpf.design.sampled_loop import gain_margin, worst_case_radius
 from gcs_ptpf.mission import CheckSpec, Mission
 
@@ -77,11 +77,15 @@ def _settling_time(gap: np.ndarray, F1: np.ndarray, budget: float, l: float = 0.
 
 
 def _stable(K1: float, K2: float, r1: np.ndarray, r2: np.ndarray, v_max: float, a_max: float,
-            platform: CheckSpec, scale: float = 1.0) -> bool:
+            platform: CheckSpec, scale: float = 1.0, mission: Mission | None = None) -> bool:
     h = 1.0 / platform.rate
+    lm = loop_model(mission, platform) if mission is not None else None
     for k in range(3):
+        lag = platform.lag if lm is None else float(lm.lag[k])
+        delay = platform.delay_steps if lm is None else int(lm.delay[k])
+        pred = None if lm is None else lm.pred[k]
         ax = worst_case_radius("-", K1 * scale, K2 * scale, r1[:, k], r2[:, k], v_max * scale,
-                               a_max * scale, h, platform.lag, platform.delay_steps, points=6)
+                               a_max * scale, h, lag, delay, points=6, pred=pred)
         if ax.unbounded or ax.worst_radius >= 1.0:
             return False
     return True
@@ -119,7 +123,7 @@ def tune(
             r2 = law.velocity_envelope.rho(ts)
             e2 = initial_velocity_error(m)
             u0 = np.linalg.norm(K2 * barrier(e2 / law.velocity_envelope.rho0), axis=1).max()
-            if u0 <= 0.9 * a_max and _stable(K1, K2, r1, r2, v_max, a_max, platform, margin):
+            if u0 <= 0.9 * a_max and _stable(K1, K2, r1, r2, v_max, a_max, platform, margin, mission):
                 good.append((4 * K1 * K2 / (rho1_inf * rho2_inf), m, (K1, K2, r1, r2, v_max)))
         good.sort(key=lambda x: -x[0])
         for _score, m, (K1, K2, r1, r2, v_max) in good[:verify]:
@@ -127,16 +131,46 @@ def tune(
             report = check_mission(m, platform)
             if report.flyable:
                 h = 1.0 / platform.rate
-                gm = min(gain_margin(K1, K2, r1[:, k], r2[:, k], v_max, a_max, h, platform.lag,
-                                     platform.delay_steps, points=6) for k in range(3))
+                lm = loop_model(m, platform)
+                gm = min(gain_margin(K1, K2, r1[:, k], r2[:, k], v_max, a_max, h, float(lm.lag[k]),
+                                     int(lm.delay[k]), points=6, pred=lm.pred[k]) for k in range(3))
                 return Proposal(m, report, gm, tried)
     return None
 
 
-def describe(p: Proposal | None, platform: CheckSpec) -> str:
+def reachable(mission: Mission, platform: CheckSpec) -> str:
+    """When nothing passes: what is reachable wider, and whether the vehicle is what limits it.
+
+    Tries coarser precisions on the mission's response, then the requested ones on an ideal
+    vehicle (no dead time, lag, drag or jerk limit): if the latter passes, the vehicle's response
+    (e.g. ArduCopter's PSC_JERK_XY or ANGLE_MAX, PX4's MPC_* gains) is what to change.
+    """
+    from gcs_ptpf.response import PROFILES
+    from gcs_ptpf.vehicle_options import with_response
+
+    lines = []
+    wider = tune(mission, platform, precisions=(2.5, 3.0, 4.0), verify=2)
+    if wider is not None:
+        rho = float(wider.mission.law.position_envelope.rho_inf.min())
+        lines.append(f"reachable on this response: rho1_inf = {rho:g} m")
+    if mission.vehicles.response is not None:
+        ideal = tune(with_response(mission, PROFILES["ideal"]), platform, verify=2)
+        if ideal is not None:
+            rho = float(ideal.mission.law.position_envelope.rho_inf.min())
+            r = mission.vehicles.response[0]
+            lines.append(f"an ideal vehicle reaches rho1_inf = {rho:g} m: the response limits it "
+                         f"(dead time {r.dead_time_s.tolist()} s, lag {r.lag_s.tolist()} s, jerk "
+                         f"limit {r.jerk_max:g} m/s^3, tilt {r.tilt_max_deg:g} deg); raise the "
+                         "autopilot's jerk/tilt limits or use position setpoints (flight.setpoint)")
+    return "; ".join(lines) if lines else "nothing in the search space passes, even wider"
+
+
+def describe(p: Proposal | None, platform: CheckSpec, mission: Mission | None = None) -> str:
     if p is None:
+        more = f"; {reachable(mission, platform)}" if mission is not None else ""
         return (f"no design in the search space passes the check at {platform.rate:g} Hz / "
-                f"{platform.a_max:g} m/s^2; lower the rate demand, raise a_max, or widen rho_inf")
+                f"{platform.a_max:g} m/s^2; lower the rate demand, raise a_max, or widen rho_inf"
+                + more)
     rho = float(p.mission.law.position_envelope.rho_inf.min())
     return (f"proposal (rho1_inf = {rho:g} m, gain margin {p.gain_margin:.2f}, "
             f"{p.tried} candidate(s) simulated): {p.report.verdict}\n\n{p.toml()}")

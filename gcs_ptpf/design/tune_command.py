@@ -7,6 +7,7 @@ import argparse
 from gcs_ptpf.design.check import platform_for
 from gcs_ptpf.design.tune import describe, tune
 from gcs_ptpf.mission import load_mission
+from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -14,12 +15,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, help="control rate [Hz] (default: [check].rate)")
     parser.add_argument("--a-max", type=float, help="acceleration limit [m/s^2] (default: [check])")
     parser.add_argument("--lag", type=float, help="actuator lag [s] (default: [check].lag)")
+    add_vehicle_arguments(parser)
     parser.add_argument("--delay", type=int, help="transport delay [samples] (default: [check])")
 
 
 def run(args: argparse.Namespace) -> int:
-    mission = load_mission(args.mission)
+    mission = apply_vehicle_arguments(load_mission(args.mission), args)
     platform = platform_for(mission, args.rate, args.a_max, args.lag, args.delay)
     proposal = tune(mission, platform)
-    print(describe(proposal, platform))
+    print(describe(proposal, platform, mission))
     return 0 if proposal is not None else 1

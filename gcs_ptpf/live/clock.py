@@ -42,12 +42,18 @@ class VehicleClock:
     ``observe`` takes each LOCAL_POSITION_NED ``time_boot_ms`` of the reference vehicle with its
     local receive time; between samples time advances at ``speedup`` x wall, for at most
     ``max_extrapolation`` s. Monotonic: a late sample can slow the clock but never move it back.
+
+    A slow vehicle clock (a mock behind the wall clock) slows mission time with it; no sample at
+    all for ``stall_limit`` wall seconds is not a slow clock but silence (every vehicle's radio
+    dead): mission time then runs on at ``speedup`` x wall, or a swarm that went silent all at
+    once would freeze the loop with it and never be reported lost.
     """
 
     def __init__(self, speedup: float, clock: Callable[[], float] = time.monotonic,
-                 max_extrapolation: float = 0.05) -> None:
+                 max_extrapolation: float = 0.05, stall_limit: float = 1.0) -> None:
         self.speedup = speedup
         self.max_extrapolation = max_extrapolation
+        self.stall_limit = stall_limit
         self._clock = clock
         self._tb: float | None = None
         self._wall = 0.0
@@ -65,7 +71,10 @@ class VehicleClock:
     def now(self) -> float:
         if self._tb is None:
             return 0.0
-        ahead = min((self._clock() - self._wall) * self.speedup, self.max_extrapolation)
+        dt = self._clock() - self._wall
+        ahead = min(dt * self.speedup, self.max_extrapolation)
+        if dt > self.stall_limit:  # silence, not a slow clock (see class doc)
+            ahead = self.max_extrapolation + (dt - self.stall_limit) * self.speedup
         # A stalled vehicle clock stalls mission time: never run ahead of it by more than a few
         # telemetry periods, and never go back.
         self._last = max(self._last, self._tb + ahead)
@@ -74,4 +83,8 @@ class VehicleClock:
     def wall_at(self, t: float) -> float:
         if self._tb is None:
             return self._clock()
-        return self._wall + (t - self._tb) / self.speedup
+        a = t - self._tb
+        if a <= self.max_extrapolation:
+            return self._wall + a / self.speedup
+        return self._wall + max(self.stall_limit, self.max_extrapolation / self.speedup) + (
+            a - self.max_extrapolation) / self.speedup

@@ -17,6 +17,7 @@ from gcs_ptpf.live.status import StatusView
 from gcs_ptpf.mavlink.link import VehicleLink
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.tlog.writer import TlogWriter
+from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,19 +37,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="fly at most this long [mission s]")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto")
+    parser.add_argument("--force", action="store_true",
+                        help="fly even if the design check says 'not flyable' for the mission's "
+                             "response (recorded as an event)")
+    parser.add_argument("--no-identify", action="store_true",
+                        help="do not identify the vehicles' response from the log after the flight")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="MAVLink 2 signing key file (32 bytes: 64 hex digits or base64); "
+                             "overrides flight.signing_key")
+    add_vehicle_arguments(parser)
 
 
 def open_links(mission: Mission, recorder: Any, endpoints: dict[int, str] | None = None,
-               autopilot: str | None = None) -> list[VehicleLink]:
-    """One :class:`VehicleLink` per vehicle, from the mission (and overrides)."""
+               autopilot: str | None = None, signing_key: str | None = None) -> list[VehicleLink]:
+    """One :class:`VehicleLink` per vehicle, from the mission (and overrides); ``signing_key``
+    (a key file, else the mission's flight.signing_key) signs every link."""
+    from gcs_ptpf.mavlink.signing import load_signing_key, mission_signing_key
+
     endpoints = endpoints or {}
     links = []
     try:
+        key = (load_signing_key(signing_key, "--signing-key") if signing_key
+               else mission_signing_key(mission.flight.signing_key, mission.source))
         for i, spec in enumerate(mission.vehicles.specs):
             ep = endpoints.get(spec.number) or mission.flight.endpoint_for(i, spec.endpoint)
             ap = autopilot if autopilot not in (None, "auto") else (
                 spec.autopilot if spec.autopilot != "auto" else None)
-            links.append(VehicleLink(i, ep, spec.sysid, mission.flight.gcs_system_id, ap, recorder))
+            links.append(VehicleLink(i, ep, spec.sysid, mission.flight.gcs_system_id, ap, recorder,
+                                     signing_key=key))
     except (ConnectionError, ValueError) as exc:
         for link in links:
             link.close()
@@ -66,10 +82,36 @@ def recording(path: Path) -> Iterator[TlogWriter]:
         w.close()
 
 
+def preflight(mission: Mission, force: bool) -> list[tuple[str, dict[str, Any]]]:
+    """Refuse a mission whose design check is "not flyable" for its declared response.
+
+    Returns the events to record (a forced start); raises :class:`StartupError` naming the
+    failed checks otherwise. Nothing is armed before this passes.
+    """
+    from gcs_ptpf.design.check import check_mission
+
+    print(f"pre-flight design check of {mission.name} on its declared response ...", flush=True)
+    report = check_mission(mission)
+    failed = [f for f in report.findings if not f.ok]
+    if not failed:
+        print(f"pre-flight check: {report.verdict} ({report.response}, {report.setpoint} setpoints)")
+        return []
+    names = "; ".join(f"{f.name}: {f.detail}" for f in failed[:3])
+    if not force:
+        raise StartupError(f"the design check says {report.verdict} for {report.response} with "
+                           f"{report.setpoint} setpoints ({names}); fix the mission or pass --force")
+    print(f"warning: flying a mission the check calls {report.verdict} (--force): {names}",
+          file=sys.stderr)
+    return [("forced_unflyable", {"verdict": report.verdict, "failed": [f.name for f in failed]})]
+
+
 def fly(mission: Mission, links: list[VehicleLink], options: RunOptions, writer: TlogWriter,
-        status: str = "auto") -> tuple[RunResult, LiveRunner]:
+        status: str = "auto", events: list[tuple[str, dict[str, Any]]] | None = None,
+        ) -> tuple[RunResult, LiveRunner]:
     """Run the live loop with a status view; the links are closed afterwards."""
     runner = LiveRunner(mission, links, options, writer)
+    for kind, info in events or []:
+        runner.event(kind, **info)
     view = StatusView(status)
     runner.status_cb = view.update
     try:
@@ -102,7 +144,8 @@ def write_outputs(out: Path, result: RunResult, runner: LiveRunner, figures: boo
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    mission = load_mission(args.mission)
+    mission = apply_vehicle_arguments(load_mission(args.mission), args)
+    events = preflight(mission, args.force)
     out = args.out or Path("out") / f"run-{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     endpoints = {}
     for item in args.endpoint:
@@ -113,13 +156,52 @@ def run(args: argparse.Namespace) -> int:
     clock = args.clock or ("vehicle" if args.speedup != 1.0 else "wall")
     tlog = out / "run.tlog"
     with recording(tlog) as writer:
-        links = open_links(mission, writer.write, endpoints, args.autopilot)
+        links = open_links(mission, writer.write, endpoints, args.autopilot, args.signing_key)
         opts = RunOptions(speedup=args.speedup, clock=clock, widen_rho0=args.widen_rho0,
                           land=True if args.land else None, duration=args.duration, tlog_path=tlog)
-        result, runner = fly(mission, links, opts, writer, args.status)
+        result, runner = fly(mission, links, opts, writer, args.status, events)
     paths = write_outputs(out, result, runner, not args.no_figures)
     _summary(result, paths)
-    return 0
+    if not args.no_identify:
+        compare_response(mission, tlog)
+    return int(result.metrics.get("exit_code", 0))  # 0 / 3 some lost / 4 all out (runner.exit_code)
+
+
+#: relative difference between identified and declared dead time / lag that earns a warning
+RESPONSE_TOLERANCE = 0.30
+
+
+def compare_response(mission: Mission, tlog: Path) -> list[str]:
+    """Identify each vehicle's response from the flight's own log; warn where it differs.
+
+    Only acceleration setpoints carry the commanded acceleration the fit needs (in the reference
+    modes the autopilot's own feedback adds to the feed-forward), so other modes are skipped.
+    """
+    if mission.flight.setpoint != "accel" or mission.vehicles.response is None:
+        return []
+    try:
+        from gcs_ptpf.identify import identify_response
+
+        fits = identify_response(str(tlog))
+    except Exception as exc:  # a short or quiet flight cannot be fitted: say so, never fail the run
+        print(f"response identification skipped: {exc}")
+        return []
+    warnings = []
+    by_sysid = {s.sysid: (s, mission.vehicles.response[i]) for i, s in enumerate(mission.vehicles.specs)}
+    for sysid, fit in fits.items():
+        if sysid not in by_sysid:
+            continue
+        spec, declared = by_sysid[sysid]
+        for key in ("dead_time_s", "lag_s"):
+            got, want = getattr(fit, key), getattr(declared, key)
+            for k, ax in enumerate("xyz"):
+                g, w = float(got[k]), float(want[k])
+                if max(abs(g), abs(w)) > 0.01 and abs(g - w) > RESPONSE_TOLERANCE * max(abs(w), 1e-3):
+                    warnings.append(f"vehicle {spec.number} axis {ax}: identified {key} = {g:.3f} s, "
+                                    f"declared {w:.3f} s ({declared.name})")
+    for w in warnings:
+        print(f"warning: response differs from the declared one: {w}", file=sys.stderr)
+    return warnings
 
 
 def _summary(result: RunResult, paths: dict[str, Path]) -> None:
@@ -127,8 +209,9 @@ def _summary(result: RunResult, paths: dict[str, Path]) -> None:
     v = m["verdict"]
     print(f"{m['ticks']} ticks ({m['missed_ticks']} missed), stop: {m['stop_reason']}; judged from "
           f"{m['judged_from']}: violations {m['violations']}, collisions {m['collisions']}, max xi1 "
-          f"{m['max_xi1']:.3f}, max xi2 {m['max_xi2']:.3f}, settled {v['settled_within_rho_inf']}",
-          file=sys.stdout)
+          f"{m['max_xi1']:.3f}, max xi2 {m['max_xi2']:.3f}, settled {v['settled_within_rho_inf']}; "
+          f"{v.get('vehicles_completed', '')}", file=sys.stdout)
     for out_v in m.get("vehicles_out", []):
-        print(f"  vehicle {out_v['vehicle']} put on hold at t = {out_v['t']:.2f} s: {out_v['reason']}")
+        print(f"  vehicle {out_v['vehicle']} out at t = {out_v['t']:.2f} s at {out_v.get('position')}: "
+              f"{out_v['reason']} (not judged after)")
     print("wrote: " + ", ".join(str(p) for p in sorted({str(p) for p in paths.values()})))

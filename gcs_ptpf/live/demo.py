@@ -11,10 +11,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
-from gcs_ptpf.live.command import fly, open_links, recording, write_outputs
+from gcs_ptpf.live.command import fly, open_links, preflight, recording, write_outputs
 from gcs_ptpf.live.runner import RunOptions, RunResult
 from gcs_ptpf.mission import Mission, load_mission
+from gcs_ptpf.response import profile
+from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments, with_response
 
 #: mission_configs/ next to the package (an editable install or a source checkout)
 MISSIONS = Path(__file__).resolve().parents[2] / "mission_configs"
@@ -32,13 +35,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="mock autopilot for every vehicle (default: the mission's, PX4)")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto")
+    parser.add_argument("--force", action="store_true",
+                        help="fly even if the design check says 'not flyable' (recorded as an event)")
+    add_vehicle_arguments(parser)
     parser.add_argument("--in-process", action="store_true",
                         help="run the mock swarm in a thread of this process instead of a child")
 
 
 def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | None = None,
              autopilot: str | None = None, figures: bool = True, status: str = "auto",
-             in_process: bool = False, **mock_options: object) -> RunResult:
+             in_process: bool = False, events: list[tuple[str, dict[str, Any]]] | None = None,
+             **mock_options: object) -> RunResult:
     """Fly ``mission`` against a mock swarm; write the outputs into ``out``.
 
     The swarm runs in a child process (its own interpreter, as ``sitl-mock`` would) and publishes
@@ -53,6 +60,9 @@ def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | N
     if autopilot == "ardupilot":
         kwargs["transport"] = "both"
     kwargs.update(mock_options)
+    # ArduCopter's default GUID_TIMEOUT (3 s) exceeds flight.max_stall (1 s), which `run` refuses:
+    # the demo's vehicles are set as a user sets theirs
+    kwargs["params"] = {"GUID_TIMEOUT": 1.0, **(kwargs.get("params") or {})}  # type: ignore[dict-item]
     swarm: MockSwarm | MockProcess = (MockSwarm.from_mission(mission, **kwargs) if in_process
                                       else MockProcess(mission=mission, **kwargs))
     tlog = out / "run.tlog"
@@ -71,24 +81,41 @@ def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | N
 
         opts = RunOptions(speedup=speedup, clock="vehicle", duration=duration, tlog_path=tlog,
                           truth=truth)  # type: ignore[arg-type]
-        result, runner = fly(mission, links, opts, writer, status)
+        result, runner = fly(mission, links, opts, writer, status, events)
     paths = write_outputs(out, result, runner, figures)
     result.tick_stats["paths"] = {k: str(v) for k, v in paths.items()}
     return result
 
 
+def demo_mission(args: argparse.Namespace) -> Mission:
+    """The mission as the demo flies it: on the response of the autopilot the mock plays."""
+    mission = apply_vehicle_arguments(load_mission(args.mission), args)
+    if args.autopilot == "ardupilot" and getattr(args, "response", None) is None:
+        mission = with_response(mission, profile("ardupilot"))
+    return mission
+
+
 def run(args: argparse.Namespace) -> int:
-    mission = load_mission(args.mission)
+    mission = demo_mission(args)
     speedup = 1.0 if args.realtime else args.speedup
+    events = preflight(mission, args.force)
+    responses = mission.vehicles.response
+    mock: dict[str, object] = {}
+    if responses is not None and responses[0].name in ("ideal", "px4", "ardupilot"):
+        # the mock plays the same named profile with its own, independent dynamics
+        mock["response"] = responses[0].name
     result = run_demo(mission, args.out, speedup, duration=args.duration, autopilot=args.autopilot,
-                      figures=not args.no_figures, status=args.status, in_process=args.in_process)
+                      figures=not args.no_figures, status=args.status, in_process=args.in_process,
+                      events=events, **mock)
     m = result.metrics_truth or result.metrics
     v = m["verdict"]
-    ok = v["envelopes_held"] and v["settled_within_rho_inf"] and v["collision_free"]
+    ok = (v["envelopes_held"] and v["settled_within_rho_inf"] and v["collision_free"]
+          and v.get("all_vehicles_completed", True) and v.get("not_oscillating", True))
     print(f"demo: {mission.name} at {speedup:g}x, {m['ticks']} ticks ({m['missed_ticks']} missed); "
           f"judged from the mock's ground truth: violations {m['violations']}, collisions "
           f"{m['collisions']}, max |e|/rho {m['max_xi1']:.3f} (position) {m['max_xi2']:.3f} "
-          f"(velocity), settled within rho_inf {v['settled_within_rho_inf']} -> "
+          f"(velocity), settled within rho_inf {v['settled_within_rho_inf']}, "
+          f"{v.get('vehicles_completed', '')} -> "
           f"{'PASS' if ok else 'FAIL'}")
     print(f"outputs in {args.out}/: metrics.json, metrics_telemetry.json, figures (*.png), "
           "trajectory.npz/.csv, run.tlog (+ run.tlog.json)")

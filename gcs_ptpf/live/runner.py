@@ -13,8 +13,9 @@ One thread, one ``selectors`` loop over every vehicle's link. Phases:
    answered (one setpoint) as soon as its sample of the tick arrives, from its own state, by the
    control core (:class:`~gcs_ptpf.core.law.FormationLaw`, the simulator's law); supervision
    (telemetry timeout, geofence, non-finite commands) puts a vehicle on hold;
-5. **stop**: at the mission's end, on Ctrl-C or SIGTERM: every vehicle to Hold (PX4) or
-   BRAKE then LOITER (ArduPilot), and optionally land.
+5. **stop**: at the mission's end, on Ctrl-C or SIGTERM, or when every vehicle is out: every
+   vehicle to Hold (PX4) or BRAKE (ArduPilot; then LOITER with ``flight.hold = "loiter"``), and
+   optionally land.
 
 Every message received and sent goes to the two-way .tlog; a sidecar ``<log>.json`` records what
 the replay needs to reproduce every setpoint (the resolved frames, the tick rate, widened
@@ -28,6 +29,7 @@ import gc
 import json
 import logging
 import math
+import os
 import selectors
 import signal
 import threading
@@ -47,10 +49,12 @@ from gcs_ptpf.errors import StartupError
 from gcs_ptpf.frames import Geodetic, VehicleFrames, enu_from_geodetic
 from gcs_ptpf.live.clock import VehicleClock, WallClock
 from gcs_ptpf.live.latest import LatestStates
+from gcs_ptpf.live.params import ParamSession, apply_params, restore_params
 from gcs_ptpf.live.session import VehicleSession
+from gcs_ptpf.live.setpoint import SetpointShaper
 from gcs_ptpf.mavlink.autopilot import MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION, MSG_LOCAL_POSITION_NED
 from gcs_ptpf.mavlink.link import LocalState, VehicleLink
-from gcs_ptpf.metrics import MetricsAccumulator
+from gcs_ptpf.metrics import MetricsAccumulator, separation_settings
 from gcs_ptpf.mission import Mission
 from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
 
@@ -62,6 +66,12 @@ SWEEP = 0.05
 PHASE_TARGET = 0.5
 #: at most this many periods of grid shift per tick (mission time within 2 % of the clock's rate)
 PHASE_STEP = 0.02
+#: the offboard-loss timeout first (checked against flight.max_stall), then what is recorded
+STALL_PARAMS = {"px4": ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"), "ardupilot": ("GUID_TIMEOUT",)}
+#: wall s to get the PARAM_VALUE answers
+PARAM_TIMEOUT = 5.0
+#: wall s between two "vehicle N: waiting for ..." lines while the vehicles get ready
+PROGRESS_EVERY = 5.0
 #: wall s a tick waits, after a vehicle's sample, for others arriving with it (latency bound)
 GATHER = 0.001
 F32_MAX = float(np.finfo(np.float32).max)
@@ -91,7 +101,9 @@ class RunOptions:
 class VehicleHealth:
     active: bool = True
     reason: str = ""
-    lost_at: float | None = None
+    lost_at: float | None = None  # mission s of the tick it left the loop
+    position: list[float] | None = None  # mission-frame ENU position it was last known at
+    last_sample_t: float | None = None  # mission s of its last telemetry sample then
 
 
 @dataclass
@@ -135,13 +147,20 @@ class LiveRunner:
         self.clock: WallClock | VehicleClock = (
             VehicleClock(self.opt.speedup) if self.opt.clock == "vehicle" else WallClock(self.opt.speedup))
         self.latest = LatestStates(len(links))
+        self.shaper = SetpointShaper(mission, len(links), self.h)
+        self.param_session: ParamSession | None = None
         for i, link in enumerate(links):
             if link.local is not None:  # read before the runner existed
                 self.latest.update(i, link.local)
             link.on_local = lambda link, s, i=i: self._on_sample(i, link, s)
+            # udpin: the address pinned at connect stays the vehicle's until it has been silent
+            # this long (wall s; the timeout is in mission s) and another sends its heartbeat
+            link.pin_timeout = mission.flight.telemetry_timeout / max(self.opt.speedup, 1e-9)
+            link.on_event = lambda kind, info, i=i: self.event(kind, i + 1, **info)
         self.sessions = [
             VehicleSession(link, mission.flight.takeoff_height, mission.flight.stream_before_offboard,
-                           autopilot_takeoff=mission.flight.takeoff == "autopilot")
+                           autopilot_takeoff=mission.flight.takeoff == "autopilot",
+                           hold=mission.flight.hold)
             for link in links
         ]
         self.health = [VehicleHealth() for _ in links]
@@ -249,17 +268,81 @@ class LiveRunner:
         for link in self.links:
             ap = link.autopilot
             if ap not in ("px4", "ardupilot"):
-                raise StartupError(f"vehicle {link.index + 1}: unsupported {ap} (PX4 or ArduPilot only)")
+                # never a PX4 handshake by default: the vehicle says it is something else
+                hb = link.heartbeat
+                what = autopilot_name(hb.autopilot) if hb is not None else str(ap)
+                raise StartupError(
+                    f"vehicle {link.index + 1} (system {link.sysid} on {link.endpoint}): its heartbeat "
+                    f"says autopilot {what}; this bridge flies PX4 (12) and ArduPilot (3) only (set "
+                    "[[vehicle]] autopilot or --autopilot if the heartbeat is wrong)")
             mode = link.heartbeat.mode if link.heartbeat else ""
-            self.event("connected", link.index + 1, autopilot=ap, mode=mode)
+            self.event("connected", link.index + 1, autopilot=ap, mode=mode,
+                       **({"address": link.pinned_address} if link.pinned_address else {}))
+
+    def check_stall(self) -> None:
+        """Refuse a vehicle that would fly on its last command longer than flight.max_stall if
+        the ground station stalled or died: its offboard-loss timeout (PX4 COM_OF_LOSS_T,
+        ArduPilot GUID_TIMEOUT), read with PARAM_REQUEST_READ before anything is armed. PX4's
+        COM_OBL_RC_ACT (what it does then) is read and recorded with it."""
+        max_stall = self.mission.flight.max_stall
+        if not math.isfinite(max_stall):
+            return
+        wanted = [STALL_PARAMS.get(link.autopilot or "", ()) for link in self.links]
+        deadline = time.monotonic() + PARAM_TIMEOUT
+        last_req = -math.inf
+        while not self.stopped():
+            now = time.monotonic()
+            if now - last_req >= 0.5:
+                last_req = now
+                for link, names in zip(self.links, wanted, strict=True):
+                    for name in names:
+                        if link.param(name) is None:
+                            link.request_param(name)
+            self.pump(0.05)
+            if all(link.param(n) is not None for link, names in zip(self.links, wanted, strict=True)
+                   for n in names) or now > deadline:
+                break
+        problems = []
+        for link, names in zip(self.links, wanted, strict=True):
+            if not names:
+                continue
+            who = f"vehicle {link.index + 1} (system {link.sysid})"
+            name = names[0]
+            value = link.param(name)
+            self.event("stall_params", link.index + 1, **{n: link.param(n) for n in names})
+            if value is None:
+                hint = ("; its frames are signed and it refuses our unsigned requests: give "
+                        "flight.signing_key or --signing-key" if link.saw_signed else
+                        " (flight.max_stall = inf flies unchecked)")
+                problems.append(f"{who}: no PARAM_VALUE for {name} within {PARAM_TIMEOUT:g} s, so "
+                                f"its offboard-loss stall cannot be bounded{hint}")
+            elif not value <= max_stall:
+                problems.append(f"{who}: {name} = {value:g} s exceeds flight.max_stall = {max_stall:g} s "
+                                f"(it would fly its last command that long if the ground station stalled); "
+                                f"set {name} <= {max_stall:g} on the vehicle or raise flight.max_stall")
+        if problems:
+            raise StartupError("; ".join(problems))
 
     def localise(self) -> None:
         specs = self.mission.vehicles.specs
         need_origin = [s.local_offset is None and s.local_origin is None for s in specs]
-        deadline = time.monotonic() + 15.0
+        # a fresh ArduCopter SITL needs ~40 s for its EKF to set an origin: wait up to
+        # flight.ready_timeout, saying every PROGRESS_EVERY s who is still awaited and for what
+        ready_timeout = self.mission.flight.ready_timeout
+        t_start = time.monotonic()
+        deadline = t_start + ready_timeout
         last_req = -math.inf
+        last_progress = t_start
         while not self.stopped():
             now = time.monotonic()
+            if now - last_progress >= PROGRESS_EVERY:
+                last_progress = now
+                for link, need in zip(self.links, need_origin, strict=True):
+                    what = ("LOCAL_POSITION_NED" if link.local is None
+                            else "EKF origin (GPS_GLOBAL_ORIGIN)" if need and link.origin is None else None)
+                    if what is not None:
+                        log.warning("vehicle %d: waiting for %s, %.0f s (flight.ready_timeout %g s)",
+                                    link.index + 1, what, now - t_start, ready_timeout)
             if now - last_req > 1.0:
                 last_req = now
                 for link, need in zip(self.links, need_origin, strict=True):
@@ -274,7 +357,7 @@ class LiveRunner:
             if all(have) and self.clock.ready:
                 break
             if now > deadline:
-                lacking = []
+                lacking = [f"not ready after {ready_timeout:g} s (flight.ready_timeout)"]
                 for link, need in zip(self.links, need_origin, strict=True):
                     if link.local is None:
                         lacking.append(f"vehicle {link.index + 1}: no LOCAL_POSITION_NED")
@@ -413,6 +496,7 @@ class LiveRunner:
         fence_lo, fence_hi = m.flight.geofence_min, m.flight.geofence_max
         seen = np.zeros(n, dtype=np.int64)
         timeout = m.flight.telemetry_timeout
+        judge = _Judge(acc, acc_truth, self.health, timeout + 2 * self.h)
         while not self.stopped():
             t_k = k * self.h
             if t_k > duration + 1e-9:
@@ -440,19 +524,31 @@ class LiveRunner:
             obs = obstacles.at(t_k) if obstacles.count else None
             P_d = m.reference.position(t_k)
             o_pos = obs.position if obs is not None else None
-            acc.update(t_k, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u, o_pos,
-                       out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+            # Judged: the vehicles still in the loop after this tick's supervision; one that
+            # left it (lost, fenced, on hold) is never scored on its frozen or abandoned state,
+            # nor over the blind window between its last sample and its loss (see _Judge).
+            judged = self._active.copy()
+            args_t = None
             self._record(rec, t_k, P, Q, out, P_d, obs)
             if acc_truth is not None and rec_truth is not None and self.opt.truth is not None:
                 _tt, Pt, Qt = self.opt.truth()
-                acc_truth.update(t_k, Pt, Qt, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
-                                 o_pos, out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+                args_t = (t_k, Pt, Qt, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
+                          o_pos, out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
                 self._record(rec_truth, t_k, Pt, Qt, out, P_d, obs)
+            judge.add(t_k, judged, (t_k, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
+                                    o_pos, out.avoid_active, out.saturated, out.nonfinite,
+                                    out.raw_norm), args_t)
             ticks += 1
+            if not judged.any():
+                # Nothing left to fly: the flight ends now (a mission "completed" on stale
+                # states would be a flight that never happened).
+                self.request_stop("all vehicles out")
+                break
             if self.status_cb is not None and time.monotonic() - last_status > 0.25:
                 last_status = time.monotonic()
                 self.status_cb(self, out, t_k)
             k += 1
+        judge.flush()
         return acc, acc_truth, rec, rec_truth, ticks, missed
 
     def _fresh(self, seen: NDArray[np.int64]) -> NDArray[np.bool_]:
@@ -522,15 +618,17 @@ class LiveRunner:
                 used[rows] = seq
                 Pr, Qr, age = self.states(rows, until=close)
                 c1 = time.perf_counter()
-                o = law.command_rows(t_k, rows, Pr, Qr, obs)
+                PL, QL = self.shaper.law_state(rows, Pr, Qr)
+                o = law.command_rows(t_k, rows, PL, QL, obs)
+                setp = self.shaper.commit(rows, o.u)
                 core += time.perf_counter() - c1
-                P[rows], Q[rows], u[rows], u_av[rows] = Pr, Qr, o.u, o.u_avoid
+                P[rows], Q[rows], u[rows], u_av[rows] = Pr, Qr, setp[2], o.u_avoid
                 terms[:, rows] = o.terms.data
                 act[rows], nonf[rows] = o.avoid_active, o.nonfinite
                 sat[rows], norm[rows] = o.saturated, o.raw_norm
                 rho1, rho2 = o.rho1, o.rho2
                 self._supervise(t_k, rows, Pr, age, o.nonfinite, timeout, lo, hi)
-                self._send(t_k, rows, o.u)
+                self._send(t_k, rows, setp)
                 sent = time.monotonic()
                 ok = (seq > 0) & self._active[rows]  # this sample's arrival -> its setpoint
                 self.latencies.extend((sent - received[ok]).tolist())
@@ -598,7 +696,8 @@ class LiveRunner:
         return MetricsAccumulator(
             law.delta, law.gamma, law.position_envelope.rho_inf, law.position_envelope.settling_time,
             self.mission.obstacles.radius, a_max=law.controller.a_max,
-            vehicle_numbers=[s.number for s in self.mission.vehicles.specs])
+            vehicle_numbers=[s.number for s in self.mission.vehicles.specs],
+            **separation_settings(self.mission))
 
     def _record(self, rec: TrajectoryRecorder, t: float, P: NDArray, Q: NDArray, out: LawOutput,
                 P_d: NDArray, obs: Obstacles | None) -> None:
@@ -609,27 +708,32 @@ class LiveRunner:
                    avoid_active=out.avoid_active[:, :m])
 
     def _with_adsb(self, obs: Obstacles | None, t: float) -> Obstacles | None:
-        if not self.mission.flight.adsb_obstacles:
+        """The mission's obstacles plus the aircraft the vehicles report (ADSB_VEHICLE), each
+        from its newest report; a report older than ``flight.adsb_timeout`` (its age here plus
+        its own ``tslc``) is dropped for good; invalid ones are never used (:func:`adsb_obstacle`)."""
+        fl = self.mission.flight
+        if not fl.adsb_obstacles:
             return obs
-        pos, vel = [], []
         now = time.monotonic()
-        seen: set[int] = set()
+        newest: dict[int, tuple[float, Any]] = {}
         for link in self.links:
             for icao, (when, msg) in list(link.adsb.items()):
-                if icao in seen or (now - when) * self.opt.speedup > 5.0:
+                age = (now - when) * self.opt.speedup
+                if age + float(getattr(msg, "tslc", 0) or 0) > fl.adsb_timeout:
+                    del link.adsb[icao]  # stale: forgotten, not kept forever
                     continue
-                seen.add(icao)
-                try:
-                    g = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3)
-                except ValueError:
-                    continue
-                pos.append(enu_from_geodetic(g.lat, g.lon, g.alt, self.mission.origin))
-                hd = math.radians(msg.heading * 1e-2)
-                sp = msg.hor_velocity * 1e-2
-                vel.append([sp * math.sin(hd), sp * math.cos(hd), -msg.ver_velocity * 1e-2])
+                if icao not in newest or when > newest[icao][0]:
+                    newest[icao] = (when, msg)
+        pos, vel, rad = [], [], []
+        for _when, msg in newest.values():
+            o = adsb_obstacle(msg, self.mission.origin, fl.adsb_radius)
+            if o is not None:
+                pos.append(o[0])
+                vel.append(o[1])
+                rad.append(o[2])
         if not pos:
             return obs
-        r = np.full(len(pos), self.mission.flight.adsb_radius)
+        r = np.array(rad)
         if obs is None:
             return Obstacles(np.array(pos), np.array(vel), r)
         return Obstacles(np.vstack([obs.position, pos]), np.vstack([obs.velocity, vel]),
@@ -651,28 +755,47 @@ class LiveRunner:
                 reason = f"left the geofence at {np.round(P[r], 2).tolist()}"
             else:
                 reason = "non-finite command"
-            self._deactivate(i, reason, t)
-            self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason)
+            self._deactivate(i, reason, t, P[r], float(age[r]))
+            self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason,
+                       position=self.health[i].position)
             self.sessions[i].begin_stop(time.monotonic(), land=False)
 
-    def _deactivate(self, i: int, reason: str, t: float) -> None:
+    def _deactivate(self, i: int, reason: str, t: float, position: NDArray | None = None,
+                    age: float = 0.0) -> None:
         """Vehicle ``i`` leaves the loop (its health and the loop's mask, together)."""
         hl = self.health[i]
         hl.active, hl.reason, hl.lost_at = False, reason, t
+        if position is not None:
+            hl.position = [round(float(x), 3) if math.isfinite(x) else None for x in position]
+        hl.last_sample_t = round(t - age, 3) if math.isfinite(age) else None
         self._active[i] = False
 
-    def _send(self, t: float, rows: NDArray[np.int64], u: NDArray) -> None:
-        """One setpoint to each still-active vehicle of ``rows`` (commands ``u``, mission ENU)."""
+    def _send(self, t: float, rows: NDArray[np.int64], setp: NDArray) -> None:
+        """One setpoint to each still-active vehicle of ``rows``: ``setp`` (3, k, 3) = position,
+        velocity, acceleration in mission ENU; the mission's setpoint mode says which are sent."""
         assert self.frames is not None
-        ned = self.frames.rows_vector_to_local(rows, u)
-        # finite and representable as float32 on the wire (|x| <= FLT_MAX; NaN fails too)
-        finite = (np.abs(ned) <= F32_MAX).all(axis=1).tolist()
-        values = ned.tolist()  # Python floats, once for the batch
         ms = round(t * 1000.0)
+        ned = self.frames.rows_vector_to_local(rows, setp[2])
+        if self.shaper.mode == 0:
+            # finite and representable as float32 on the wire (|x| <= FLT_MAX; NaN fails too)
+            finite = (np.abs(ned) <= F32_MAX).all(axis=1).tolist()
+            values = ned.tolist()  # Python floats, once for the batch
+            for r, i in enumerate(rows.tolist()):
+                if self.health[i].active and finite[r]:
+                    ax, ay, az = values[r]
+                    self.links[i].send_accel_setpoint(ms, (ax, ay, az))
+            return
+        pos = self.frames.rows_position_to_local(rows, setp[0])
+        vel = self.frames.rows_vector_to_local(rows, setp[1])
+        allv = np.concatenate([pos, vel, ned], axis=1)
+        finite = (np.abs(allv) <= F32_MAX).all(axis=1).tolist()
+        values = allv.tolist()
+        mask = self.shaper.type_mask
         for r, i in enumerate(rows.tolist()):
             if self.health[i].active and finite[r]:
-                ax, ay, az = values[r]
-                self.links[i].send_accel_setpoint(ms, (ax, ay, az))
+                x = values[r]
+                self.links[i].send_setpoint(ms, mask, (x[0], x[1], x[2]), (x[3], x[4], x[5]),
+                                            (x[6], x[7], x[8]))
 
     def _mark_start(self, t0: float) -> None:
         self.event("mission_start", clock=round(t0, 6), rate=self.rate)
@@ -715,15 +838,25 @@ class LiveRunner:
         started = False
         try:
             self.connect()
+            self.param_session = apply_params(self.links, self.mission.vehicles.params, self.pump,
+                                              self.stopped)
+            for c in self.param_session.as_events():
+                self.event("param_set", int(c.pop("vehicle")), **c)  # type: ignore[call-overload]
+            self.check_stall()
             self.localise()
             self.check_initial()
             self.warm_up()
+            if self.opt.tlog_path is not None:
+                # before anything is armed: a run killed outright still replays (frames, rate,
+                # envelopes); replaced, with the flight's events, at the end
+                write_sidecar(self, Path(str(self.opt.tlog_path) + ".json"))
             started = True
             self.handshake()
             acc, acc_t, rec, rec_t, ticks, missed = self.fly()
         except BaseException:
             if started:
                 self.shutdown(land=False)
+            self._restore_params()
             raise
         finally:
             for sig, h in old.items():
@@ -733,9 +866,20 @@ class LiveRunner:
                 self._gc_frozen = False
         land = self.opt.land if self.opt.land is not None else self.mission.flight.end_action == "land"
         self.shutdown(land)
+        self._restore_params()
         if missed:
             self.event("missed_ticks", count=missed)
         return self._result(acc, acc_t, rec, rec_t, ticks, missed)
+
+    def _restore_params(self) -> None:
+        """The vehicles' parameters as they were before the flight (vehicles.params)."""
+        session = getattr(self, "param_session", None)
+        if session is None or not session.changes:
+            return
+        for problem in restore_params(self.links, session, self.pump):
+            log.warning("parameters not restored: %s", problem)
+            self.event("param_restore_failed", detail=problem)
+        self.param_session = None
 
     def _result(self, acc: MetricsAccumulator, acc_t: MetricsAccumulator | None,
                 rec: TrajectoryRecorder, rec_t: TrajectoryRecorder | None, ticks: int,
@@ -745,21 +889,31 @@ class LiveRunner:
         args = (law.delta, self.mission.obstacles.radius,
                 law.avoidance.dis_saf if law.avoidance else 0.0, law.position_envelope.settling_time,
                 numbers)
-        metrics = acc.result()
+        completed = self._active.copy()  # in the loop to the end
+        metrics = acc.result(completed)
+        n, done = len(self.links), int(completed.sum())
+        code = exit_code(self.stop_reason, done, n)
         extra = {
             "mission": self.mission.name, "rate": self.rate, "ticks": ticks, "missed_ticks": missed,
-            "stop_reason": self.stop_reason,
-            "vehicles_out": [{"vehicle": i + 1, "reason": h.reason, "t": h.lost_at}
+            "stop_reason": self.stop_reason, "exit_code": code,
+            "vehicles_completed": done, "vehicle_count": n,
+            # the lost ones apart: when (mission s), why, where (mission ENU, last known)
+            "vehicles_out": [{"vehicle": i + 1, "reason": h.reason, "t": h.lost_at,
+                              "position": h.position, "last_sample_t": h.last_sample_t}
                              for i, h in enumerate(self.health) if not h.active],
             "links": [link.counters.as_dict() for link in self.links],
             "tick_ms": _percentiles(self.tick_times), "core_ms": _percentiles(self.core_times),
             "latency_ms": _percentiles(self.latencies),
         }
         metrics.update(extra, judged_from="telemetry")
+        verdict = {"vehicles_completed": f"{done} of {n} vehicles completed",
+                   "all_vehicles_completed": done == n}
+        metrics["verdict"].update(verdict)
         mt = None
         if acc_t is not None:
-            mt = acc_t.result()
+            mt = acc_t.result(completed)
             mt.update(extra, judged_from="ground truth")
+            mt["verdict"].update(verdict)
         return RunResult(metrics, mt, rec.finish(*args), rec_t.finish(*args) if rec_t else None,
                          self.events, ticks, missed, self.opt.tlog_path,
                          {"tick": extra["tick_ms"], "core": extra["core_ms"], "latency": extra["latency_ms"]})
@@ -781,6 +935,115 @@ class LiveRunner:
         }
 
 
+class _Judge:
+    """The metrics' samples, folded in ``delay`` mission seconds late.
+
+    A vehicle whose telemetry stops is reported lost ``telemetry_timeout`` after its last
+    sample; until then the loop flew it on that frozen state. Judging it over that window would
+    score a position nobody measured (telemetry) or a vehicle flying blind on its last command
+    (truth). Samples wait here ``delay`` (> the timeout) before they are folded in; when a
+    vehicle leaves the loop, the waiting samples after its last telemetry drop it."""
+
+    def __init__(self, acc: MetricsAccumulator, acc_truth: MetricsAccumulator | None,
+                 health: list[VehicleHealth], delay: float) -> None:
+        self.acc, self.acc_truth, self.health, self.delay = acc, acc_truth, health, delay
+        self.pending: list[tuple[float, NDArray[np.bool_], tuple[Any, ...], tuple[Any, ...] | None]] = []
+        self.was_active = np.array([h.active for h in health])
+
+    def add(self, t: float, active: NDArray[np.bool_], args: tuple[Any, ...],
+            args_truth: tuple[Any, ...] | None) -> None:
+        gone = np.flatnonzero(self.was_active & ~active)
+        for i in gone.tolist():
+            last = self.health[i].last_sample_t
+            for tp, mask, _a, _b in self.pending:
+                if last is None or tp > last:
+                    mask[i] = False
+        self.was_active = active.copy()
+        self.pending.append((t, active, args, args_truth))
+        while self.pending and self.pending[0][0] < t - self.delay:
+            self._fold(self.pending.pop(0))
+
+    def flush(self) -> None:
+        while self.pending:
+            self._fold(self.pending.pop(0))
+
+    def _fold(self, item: tuple[float, NDArray[np.bool_], tuple[Any, ...], tuple[Any, ...] | None]) -> None:
+        _t, mask, args, args_truth = item
+        self.acc.update(*args, active=mask)
+        if self.acc_truth is not None and args_truth is not None:
+            self.acc_truth.update(*args_truth, active=mask)
+
+
+def autopilot_name(value: int) -> str:
+    """MAV_AUTOPILOT value as "MAV_AUTOPILOT_GENERIC (0)" (the number alone if unknown)."""
+    try:
+        from pymavlink.dialects.v20 import common
+
+        return f"{common.enums['MAV_AUTOPILOT'][int(value)].name} ({int(value)})"
+    except (KeyError, ValueError, TypeError):
+        return str(value)
+
+
+#: ADSB_VEHICLE flags (MAVLink common.xml ADSB_FLAGS)
+ADSB_VALID_COORDS, ADSB_VALID_ALTITUDE, ADSB_VALID_HEADING, ADSB_VALID_VELOCITY = 1, 2, 4, 8
+ADSB_VERTICAL_VELOCITY_VALID = 128
+#: ADSB_ALTITUDE_TYPE_PRESSURE_QNH: a barometric altitude on the local QNH; against the
+#: mission's GNSS altitudes it is off by the QNH error (~8 m per hPa): the obstacle's radius
+#: grows by this margin
+ADSB_ALTITUDE_PRESSURE_QNH = 0
+ADSB_BARO_MARGIN = 15.0
+
+
+def adsb_obstacle(msg: Any, origin: Any, radius: float
+                  ) -> tuple[list[float], list[float], float] | None:
+    """(position, velocity) in the mission ENU frame and the radius of one ADSB_VEHICLE report,
+    or None if it cannot be placed.
+
+    As PX4 (AdsbConflict) and ArduPilot (AP_Avoidance) read it: no valid coordinates or no
+    valid altitude, no obstacle; heading and horizontal speed only if both are flagged valid
+    (else 0); ``ver_velocity`` (cm/s, positive *up*) only if VERTICAL_VELOCITY_VALID (else 0);
+    ``altitude`` (mm above mean sea level) from GNSS as it is, a QNH pressure altitude with
+    ADSB_BARO_MARGIN more radius."""
+    try:
+        flags = int(msg.flags)
+        if not (flags & ADSB_VALID_COORDS and flags & ADSB_VALID_ALTITUDE):
+            return None
+        g = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3)
+        p = [float(x) for x in enu_from_geodetic(g.lat, g.lon, g.alt, origin)]
+        ve = vn = vu = 0.0
+        if flags & ADSB_VALID_HEADING and flags & ADSB_VALID_VELOCITY:
+            hd = math.radians(msg.heading * 1e-2)  # cdeg from true north, clockwise
+            sp = msg.hor_velocity * 1e-2
+            ve, vn = sp * math.sin(hd), sp * math.cos(hd)
+        if flags & ADSB_VERTICAL_VELOCITY_VALID:
+            vu = msg.ver_velocity * 1e-2  # positive up: ENU's up
+        r = radius + (ADSB_BARO_MARGIN if int(msg.altitude_type) == ADSB_ALTITUDE_PRESSURE_QNH else 0.0)
+    except (ValueError, TypeError, AttributeError, OverflowError):
+        return None
+    v = [ve, vn, vu]
+    if not all(map(math.isfinite, p + v)):
+        return None
+    return p, v, r
+
+
+#: ``gcs-ptpf run``'s exit status (README, "What it does on every fault")
+EXIT_OK = 0  # mission complete (or stopped by the operator) with every vehicle in the loop
+EXIT_STARTUP = 2  # refused to start (bad input, no heartbeat, handshake refused ...)
+EXIT_VEHICLES_LOST = 3  # flown to its end (or the operator's stop), some vehicles lost on the way
+EXIT_ALL_OUT = 4  # every vehicle left the loop: the flight ended there
+
+
+def exit_code(stop_reason: str | None, completed: int, count: int) -> int:
+    """The exit status of a flight that ran: 0 all vehicles flew to the end (mission complete,
+    or a stop asked for by the operator: signal, stop event), 3 some were lost, 4 all were
+    ("all vehicles out")."""
+    if stop_reason == "all vehicles out" or (count and completed == 0):
+        return EXIT_ALL_OUT
+    if completed < count:
+        return EXIT_VEHICLES_LOST
+    return EXIT_OK
+
+
 def _percentiles(samples: list[float]) -> dict[str, float | int]:
     if not samples:
         return {"count": 0}
@@ -790,4 +1053,22 @@ def _percentiles(samples: list[float]) -> dict[str, float | int]:
 
 
 def write_sidecar(runner: LiveRunner, path: Path) -> None:
-    path.write_text(json.dumps(runner.sidecar(), indent=1, default=str) + "\n", encoding="utf-8")
+    """The replay sidecar, replaced atomically (a reader never sees half a file; a run killed
+    while it is written leaves the previous one)."""
+    atomic_write_text(path, json.dumps(runner.sidecar(), indent=1, default=str) + "\n")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file next to ``path``, fsync it, and rename it over ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise

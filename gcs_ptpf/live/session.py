@@ -71,6 +71,7 @@ class VehicleSession:
     takeoff_height: float
     stream_before_mode: float
     autopilot_takeoff: bool = False
+    hold: str = "position"  # flight.hold: ArduPilot's stop modes (autopilot.ArduCopter.stop_modes)
     phase: str = "wait"
     error: str | None = None
     _queue: list[str] = field(default_factory=list)
@@ -110,7 +111,7 @@ class VehicleSession:
 
     def begin_stop(self, now: float, land: bool) -> None:
         p = self.profile
-        modes = list(p.stop_modes())
+        modes = list(p.stop_modes(self.hold))
         if land:
             modes.append(p.LAND)
         self._stop_modes = modes

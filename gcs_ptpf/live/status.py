@@ -57,10 +57,12 @@ class StatusView:
         table = Table(title=f"{runner.mission.name}  t = {t:6.2f} s  rate {runner.rate:g} Hz",
                       expand=False)
         for col in ("veh", "mode", "armed", "link age", "rate", "rx/tx/bad/foreign",
-                    "|e1|/rho1 x y z", "nearest obstacle", "state"):
+                    "|e1|/rho1 x y z", "nearest obstacle", "nearest vehicle", "state"):
             table.add_column(col)
         P = out.terms.e1 + out.q1 + runner.mission.law.delta
         obs = runner.mission.obstacles
+        sep = runner.mission.vehicles.separation
+        nv = nearest_vehicles(P)
         for i, link in enumerate(runner.links):
             hb = link.heartbeat
             age = (time.monotonic() - link.local.received) * runner.opt.speedup if link.local else math.inf
@@ -72,13 +74,27 @@ class StatusView:
                 near = f"{d.min():.2f} m"
             c = link.counters
             h = runner.health[i]
+            if np.isfinite(nv[i]):
+                colour = "red" if nv[i] < sep else "yellow" if nv[i] < 1.5 * sep else "green"
+                near_v = f"[{colour}]{nv[i]:.2f} m[/]"
+            else:
+                near_v = "-"
             table.add_row(
                 str(i + 1), hb.mode if hb else "?", "yes" if hb and hb.armed else "no",
                 f"{age * 1e3:.0f} ms", f"{link.rate_hz:.0f} Hz",
-                f"{c.received}/{c.sent}/{c.bad}/{c.foreign}", xs, near,
+                f"{c.received}/{c.sent}/{c.bad}/{c.foreign}", xs, near, near_v,
                 "active" if h.active else f"[red]{h.reason}[/]",
             )
         return table
+
+
+def nearest_vehicles(P: np.ndarray) -> np.ndarray:
+    """Each vehicle's distance (N,) to its nearest other vehicle (inf: alone or no state)."""
+    from gcs_ptpf.core.separation import nearest_neighbour
+
+    P = np.ascontiguousarray(P, dtype=float)
+    n = P.shape[0]
+    return nearest_neighbour(P, np.zeros(n, dtype=np.int64), np.inf if n <= 200 else 10.0)
 
 
 def _colour(xi: float) -> str:

@@ -6,7 +6,9 @@ mode in bits 16-23 and the AUTO sub mode in bits 24-31.
 
 ArduPilot Copter (guided): ``MAV_CMD_DO_SET_MODE(1, 4)`` (GUIDED), arm, ``MAV_CMD_NAV_TAKEOFF``
 (param7 = altitude): acceleration targets are ignored while landed; then accel setpoints. Stop with
-BRAKE (17) then LOITER (5); land with LAND (9). Heartbeat ``custom_mode`` is the mode number.
+BRAKE (17), which holds position and altitude (then LOITER (5) only with flight.hold = "loiter":
+LOITER follows the pilot's throttle and descends without RC); land with LAND (9). Heartbeat
+``custom_mode`` is the mode number.
 
 Sources: ../shared/design/mavlink-facts.md (PX4 mavlink_receiver.cpp / commander, ArduPilot
 GCS_MAVLink_Copter.cpp / mode_guided.cpp, MAVLink common.xml).
@@ -63,8 +65,8 @@ class Px4:
         return cls.OFFBOARD
 
     @classmethod
-    def stop_modes(cls) -> tuple[ModeRequest, ...]:
-        return (cls.HOLD,)
+    def stop_modes(cls, hold: str = "position") -> tuple[ModeRequest, ...]:
+        return (cls.HOLD,)  # AUTO.LOITER holds position and altitude without RC
 
 
 class ArduCopter:
@@ -85,9 +87,12 @@ class ArduCopter:
         return cls.GUIDED
 
     @classmethod
-    def stop_modes(cls) -> tuple[ModeRequest, ...]:
-        # BRAKE stops at once; LOITER then holds on GPS (and lets a pilot take over).
-        return (cls.BRAKE, cls.LOITER)
+    def stop_modes(cls, hold: str = "position") -> tuple[ModeRequest, ...]:
+        # BRAKE stops at once and holds position *and altitude* for as long as it stays in
+        # BRAKE (entered from a ground station it has no timeout). LOITER takes its climb rate
+        # from the pilot's throttle: without RC (or with the stick low) it descends and lands
+        # (measured: 2.75 m in 2.8 s), so only when asked (flight.hold = "loiter").
+        return (cls.BRAKE, cls.LOITER) if hold == "loiter" else (cls.BRAKE,)
 
 
 def profile(name: str) -> type[Px4] | type[ArduCopter]:

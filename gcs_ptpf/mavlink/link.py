@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from gcs_ptpf.mavlink.wire import (
     decode_local_position_ned,
     msgid,
     pack_accel_setpoint,
+    pack_setpoint,
     split_datagram,
 )
 
@@ -43,11 +45,38 @@ MAV_FRAME_LOCAL_NED = 1
 #: other frame of a datagram is only checked and counted, or (LOCAL_POSITION_NED) decoded by
 #: ``wire`` (a test holds this list to the branches of ``_handle``)
 PYMAVLINK_TYPES = ("HEARTBEAT", "COMMAND_ACK", "GPS_GLOBAL_ORIGIN", "HOME_POSITION", "STATUSTEXT",
-                   "ADSB_VEHICLE")
+                   "ADSB_VEHICLE", "PARAM_VALUE")
 DECODED_BY_PYMAVLINK = frozenset(msgid(name) for name in PYMAVLINK_TYPES)
 _HEADER_LEN_V1 = 6  # pymavlink's parser state at rest expects a MAVLink 1 header + 2
 #: s between reconnection attempts of a TCP link whose peer closed it
 RECONNECT_INTERVAL = 1.0
+
+
+def _frame_msgid(raw: bytes) -> int:
+    """The message id in a MAVLink frame's header (-1 if too short to say)."""
+    if len(raw) >= 10 and raw[0] == 0xFD:
+        return raw[7] | raw[8] << 8 | raw[9] << 16
+    if len(raw) >= 6 and raw[0] == 0xFE:
+        return raw[5]
+    return -1
+
+
+#: MAV_PARAM_TYPE -> struct format of the integer types (a bytewise value holds them in its first bytes)
+_PARAM_INT_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
+
+
+def _refuse_unsigned(_mav: Any, _msgid: int) -> bool:
+    """With a signing key nothing unsigned is taken (pymavlink counts it in reject_count)."""
+    return False
+
+
+def _header_ids(raw: bytes) -> tuple[int, int, int] | None:
+    """(system id, component id, sequence) from a MAVLink frame's header (None if too short)."""
+    if len(raw) >= 10 and raw[0] == 0xFD:
+        return raw[5], raw[6], raw[4]
+    if len(raw) >= 6 and raw[0] == 0xFE:
+        return raw[3], raw[4], raw[2]
+    return None
 
 
 @dataclass
@@ -95,6 +124,9 @@ class LinkCounters:
     seq_gaps: int = 0
     local_positions: int = 0
     send_errors: int = 0
+    spoofed: int = 0  # valid frames with our vehicle's system id from another address (udpin)
+    unsigned: int = 0  # with a signing key: unsigned frames refused
+    bad_signature: int = 0  # with a signing key: wrong signatures and replays refused
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -111,6 +143,7 @@ class VehicleLink:
     autopilot_override: str | None = None  # "px4" / "ardupilot" / None (detect)
     recorder: Recorder | None = None
     clock: Callable[[], float] = time.monotonic
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (32 bytes)
     conn: Any = field(init=False, repr=False)
     heartbeat: Heartbeat | None = field(init=False, default=None)
     local: LocalState | None = field(init=False, default=None)
@@ -125,8 +158,21 @@ class VehicleLink:
     _reconnect_at: float = field(init=False, default=-math.inf)
     _mavlink2: bool = field(init=False, default=False)
     _pinned: tuple[str, int] | None = field(init=False, default=None)
+    _pinned_seen: float = field(init=False, default=-math.inf)  # last frame of ours from it
+    _quarantine: bool = field(init=False, default=False)  # handling a datagram from elsewhere
+    _newcomer_heartbeat: bool = field(init=False, default=False)
+    _spoofers: set[tuple[str, int]] = field(init=False, default_factory=set)
+    #: wall s the pinned address must be silent before another may take its place (the runner
+    #: sets it from flight.telemetry_timeout)
+    pin_timeout: float = field(init=False, default=0.5)
+    #: (kind, info) of what a test or the runner should hear about: "spoofed", "address_moved"
+    on_event: Callable[[str, dict[str, Any]], None] | None = field(init=False, default=None)
     rate_hz: float = field(init=False, default=0.0)
     adsb: dict[int, Any] = field(init=False, default_factory=dict)
+    #: a signed frame came from our vehicle while this link has no key (it ignores signatures)
+    saw_signed: bool = field(init=False, default=False)
+    #: PARAM_VALUE answers: name -> (value as sent, MAV_PARAM_TYPE, receive time); see param()
+    params: dict[str, tuple[float, int, float]] = field(init=False, default_factory=dict)
     on_local: Callable[[VehicleLink, LocalState], None] | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
@@ -148,6 +194,16 @@ class VehicleLink:
             # immediate attempt, at most every RECONNECT_INTERVAL (see poll).
             self.conn.retries = 0
             self.conn.reconnect_delay = 0.0
+        if self.signing_key is not None:
+            if len(self.signing_key) != 32 or not self._mavlink2:
+                self.close()
+                raise ConnectionError(f"vehicle {self.index + 1}: MAVLink 2 signing needs a 32-byte key")
+            # Everything sent is signed (pymavlink: the fast wire path is not used, see
+            # send_accel_setpoint); every unsigned, badly signed or replayed frame is refused
+            # and counted (_parse). One link id per vehicle link.
+            self.conn.setup_signing(self.signing_key, sign_outgoing=True,
+                                    allow_unsigned_callback=_refuse_unsigned,
+                                    link_id=(self.index % 255) + 1)
 
     # --- I/O -----------------------------------------------------------------------------
 
@@ -183,6 +239,9 @@ class VehicleLink:
                 break  # e.g. ICMP port unreachable on a udpout link: nothing to read
             if not data:
                 break
+            if addr is not None and self._pinned is not None and addr != self._pinned:
+                handled += self._from_elsewhere(data, addr)
+                continue
             if datagram and not self._verifies_signatures():
                 # whole frames: framed here (the hot ones), pymavlink for the rest
                 n, ours = self._handle_datagram(data)
@@ -194,7 +253,50 @@ class VehicleLink:
             handled += n
             if addr is not None and ours:
                 self._pin(addr)
+                self._pinned_seen = self.clock()
         return handled
+
+    def _from_elsewhere(self, data: bytes, addr: tuple[str, int]) -> int:
+        """A datagram from an address other than the pinned one (udpin links).
+
+        Frames of other systems are counted foreign as always. A valid frame with our vehicle's
+        system id is counted ``spoofed`` and never believed nor answered: one forged datagram
+        must not redirect the setpoint stream. The address moves only when the pinned one has
+        been silent longer than ``pin_timeout`` and the newcomer sends a heartbeat (a vehicle
+        whose companion computer restarted on another port)."""
+        self._quarantine, self._newcomer_heartbeat = True, False
+        before = self.counters.spoofed
+        try:
+            n, _ours = self._parse(data)
+            self._drop_partial()
+        finally:
+            self._quarantine = False
+        if self.counters.spoofed > before and addr not in self._spoofers:
+            self._spoofers.add(addr)
+            self._emit("spoofed", address=f"{addr[0]}:{addr[1]}", pinned=self._pinned_name())
+        silent = self.clock() - self._pinned_seen
+        if self._newcomer_heartbeat and silent > self.pin_timeout:
+            old = self._pinned_name()
+            self._pinned = None
+            self._pin(addr)
+            self._pinned_seen = self.clock()
+            self._spoofers.discard(addr)
+            self._emit("address_moved", address=f"{addr[0]}:{addr[1]}", previous=old,
+                       silent_s=round(silent, 3))
+        return n
+
+    def _pinned_name(self) -> str | None:
+        return None if self._pinned is None else f"{self._pinned[0]}:{self._pinned[1]}"
+
+    @property
+    def pinned_address(self) -> str | None:
+        """udpin: "host:port" the vehicle speaks from, every send goes to (None elsewhere)."""
+        return self._pinned_name()
+
+    def _emit(self, kind: str, **info: Any) -> None:
+        if self.on_event is not None:
+            with contextlib.suppress(Exception):  # a reporting hook must never stop the loop
+                self.on_event(kind, info)
 
     def _parse(self, data: bytes) -> tuple[int, bool]:
         """pymavlink parses ``data``; (messages handled, any from our vehicle)."""
@@ -260,6 +362,13 @@ class VehicleLink:
 
     def _account(self, raw: bytes, src: int, comp: int, seq: int) -> bool:
         """Record a received frame and count it; True if it is from our vehicle's system."""
+        if self._quarantine and src == self.sysid:
+            # our system id from an address that is not our vehicle's: counted, not recorded
+            # (a replay of the .tlog, which has no addresses, would take it for the vehicle's)
+            self.counters.spoofed += 1
+            if _frame_msgid(raw) == 0 and comp == 1:
+                self._newcomer_heartbeat = True
+            return False
         if self.recorder is not None:
             self.recorder(raw)
         if src != self.sysid:
@@ -301,16 +410,33 @@ class VehicleLink:
         """Handle one message; True if it came from our vehicle's system."""
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
-            self.counters.bad += 1
+            if "signature" in str(getattr(msg, "reason", "")):  # refused by the signing key
+                raw = bytes(getattr(msg, "data", b"") or b"")
+                if len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01:
+                    self.counters.bad_signature += 1  # a wrong key, or a replay
+                else:
+                    self.counters.unsigned += 1
+            else:
+                self.counters.bad += 1
             return False
-        if not self._account(bytes(msg.get_msgbuf()), msg.get_srcSystem(), msg.get_srcComponent(),
-                             msg.get_seq()):
+        raw = bytes(msg.get_msgbuf())
+        # From the frame's own header: pymavlink gives a message id its dialect does not know
+        # (PX4 v1.14 sends 8, 380, 410, 411) system, component and sequence 0, which counted
+        # our own vehicle's frames as foreign.
+        ids = _header_ids(raw)
+        src, comp, seq = ids if ids is not None else (msg.get_srcSystem(), msg.get_srcComponent(),
+                                                      msg.get_seq())
+        if not self._account(raw, src, comp, seq):
             return False
+        if self.signing_key is None and len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01:
+            self.saw_signed = True  # the vehicle signs: it will refuse our unsigned commands
         now = self.clock()
         if mtype == "LOCAL_POSITION_NED":
             self._on_local(int(msg.time_boot_ms), (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), now)
         elif mtype == "HEARTBEAT":
-            if msg.get_srcComponent() != 1 and self.heartbeat is not None:
+            if msg.get_srcComponent() != 1 and (
+                    self.heartbeat is not None
+                    or msg.autopilot not in (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_ARDUPILOTMEGA)):
                 return True  # a camera, gimbal or companion: not the autopilot
             if msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: another GCS or a companion computer
                 return True
@@ -334,6 +460,10 @@ class VehicleLink:
             del self.statustext[:-20]
         elif mtype == "ADSB_VEHICLE":
             self.adsb[msg.ICAO_address] = (now, msg)
+        elif mtype == "PARAM_VALUE":
+            pid = msg.param_id
+            name = pid.decode("ascii", "replace") if isinstance(pid, bytes) else str(pid)
+            self.params[name.rstrip("\0")] = (float(msg.param_value), int(msg.param_type), now)
         return True
 
     def _send(self, msg: Any) -> None:
@@ -403,6 +533,22 @@ class VehicleLink:
                                         time_boot_ms, MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY,
                                         ax, ay, az))
 
+    def send_setpoint(self, time_boot_ms: int, type_mask: int, pos_ned: tuple[float, float, float],
+                      vel_ned: tuple[float, float, float], accel_ned: tuple[float, float, float]) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED with the fields ``type_mask`` enables (3135 acceleration
+        only, 3079 velocity + acceleration, 3072 position + velocity + acceleration)."""
+        if type_mask == MASK_ACCEL_ONLY:
+            self.send_accel_setpoint(time_boot_ms, accel_ned)
+            return
+        mav = self.conn.mav
+        if not self._mavlink2 or mav.signing.sign_outgoing:
+            self._send(mav.set_position_target_local_ned_encode(
+                time_boot_ms & 0xFFFFFFFF, self.sysid, 1, MAV_FRAME_LOCAL_NED, type_mask,
+                *pos_ned, *vel_ned, *accel_ned, 0.0, 0.0))
+            return
+        self._write(pack_setpoint(mav.seq, mav.srcSystem, mav.srcComponent, self.sysid, time_boot_ms,
+                                  MAV_FRAME_LOCAL_NED, type_mask, pos_ned, vel_ned, accel_ned))
+
     def send_command(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
         """COMMAND_LONG to the autopilot; the ACK lands in :attr:`acks`."""
         p = (list(params) + [0.0] * 7)[:7]
@@ -420,6 +566,34 @@ class VehicleLink:
     def request_message(self, message_id: int) -> None:
         """MAV_CMD_REQUEST_MESSAGE (512): send ``message_id`` once."""
         self.send_command(512, (float(message_id),))
+
+    def set_param(self, name: str, value: float, param_type: int) -> None:
+        """PARAM_SET of ``name``; the vehicle answers with PARAM_VALUE (see :meth:`param`).
+
+        PX4 carries integer types bytewise in the float (MAVLink's PARAM_VALUE convention);
+        ArduPilot takes the value as a float whatever its type.
+        """
+        v = float(value)
+        if self.autopilot == "px4" and param_type in _PARAM_INT_TYPES:
+            v = struct.unpack("<f", struct.pack("<i", round(value)))[0]
+        self._send(self.conn.mav.param_set_encode(self.sysid, 1, name.encode("ascii"), v, param_type))
+
+    def request_param(self, name: str) -> None:
+        """PARAM_REQUEST_READ of ``name``; the answer lands in :attr:`params` (see :meth:`param`)."""
+        self._send(self.conn.mav.param_request_read_encode(self.sysid, 1, name.encode("ascii"), -1))
+
+    def param(self, name: str) -> float | None:
+        """Parameter ``name`` as a number, once a PARAM_VALUE brought it: PX4 sends integer types
+        bytewise (the int bits in the float), ArduPilot casts them (its value is the number)."""
+        got = self.params.get(name)
+        if got is None:
+            return None
+        value, kind, _t = got
+        if self.autopilot == "px4" and kind in _PARAM_INT_TYPES:
+            fmt = _PARAM_INT_TYPES[kind]
+            raw = struct.pack("<f", value)
+            return float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+        return value
 
     def close(self) -> None:
         with contextlib.suppress(Exception):  # closed twice, a dead serial port: nothing to do

@@ -137,6 +137,20 @@ def pack_accel_setpoint(seq: int, sysid: int, compid: int, target_system: int, t
     return body + _CRC.pack(crc16(body[1:] + _SETPOINT_EXTRA))
 
 
+def pack_setpoint(seq: int, sysid: int, compid: int, target_system: int, time_boot_ms: int,
+                  frame: int, type_mask: int, pos: tuple[float, float, float],
+                  vel: tuple[float, float, float], acc: tuple[float, float, float]) -> bytes:
+    """SET_POSITION_TARGET_LOCAL_NED with position, velocity and acceleration fields (the
+    ``type_mask`` says which the autopilot uses): as :func:`pack_accel_setpoint`."""
+    if frame < 1:
+        raise ValueError(f"coordinate_frame {frame}: a zero last byte would be trimmed, use pack_frame")
+    body = _SETPOINT.pack(MAGIC_V2, SET_POSITION_TARGET_LOCAL_NED.length, 0, 0, seq & 0xFF, sysid,
+                          compid, _SETPOINT_ID, 0, time_boot_ms & 0xFFFFFFFF, pos[0], pos[1], pos[2],
+                          vel[0], vel[1], vel[2], acc[0], acc[1], acc[2], 0.0, 0.0, type_mask,
+                          target_system, 1, frame)
+    return body + _CRC.pack(crc16(body[1:] + _SETPOINT_EXTRA))
+
+
 def decode_local_position_ned(payload: bytes) -> tuple[int, tuple[float, float, float],
                                                        tuple[float, float, float]]:
     """time_boot_ms, (x, y, z), (vx, vy, vz) of a full-length LOCAL_POSITION_NED payload."""

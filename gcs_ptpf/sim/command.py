@@ -26,6 +26,7 @@ from gcs_ptpf.errors import UserError
 from gcs_ptpf.metrics import write_metrics
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.sim.outputs import jsonable, write_run_outputs
+from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments
 
 #: at most this many vehicles get a row in the summary table (the worst ones)
 TABLE_ROWS = 20
@@ -36,9 +37,10 @@ VERDICT_TEXT = {
     "envelopes_held": "|ξ| < 1",
     "settled_within_rho_inf": "settled within ρ∞",
     "settling_reached": "settling time reached",
-    "collision_free": "collision free",
+    "collision_free": "collision free (birds and vehicles)",
     "within_a_max": "|u| <= a_max",
     "all_finite": "finite commands",
+    "not_oscillating": "saturated <= 5 % after settling",
 }
 
 ProgressFactory = Callable[[str, float], Callable[[float, float], None] | None]
@@ -87,6 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="do not render PNG figures")
     parser.add_argument("--quiet", action="store_true",
                         help="print nothing but a failed verdict (on stderr)")
+    add_vehicle_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -95,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.ablation:
         raise UserError("--ablation cannot be combined with --seeds (the batch has no record)")
-    mission = load_mission(args.mission)
+    mission = apply_vehicle_arguments(load_mission(args.mission), args)
     out = Path(args.out) if args.out is not None else Path("out") / _safe_name(mission.name)
     avoidance = False if args.no_avoidance else None
     console = Console()
@@ -188,6 +191,7 @@ def _run_single(mission: Mission, args: argparse.Namespace, out: Path, avoidance
     console.print(f"violations {res.metrics['violations']} samples, collisions "
                   f"{res.metrics['collisions']} samples, peak |u| {_f(res.metrics['peak_accel'])} m/s², "
                   f"avoidance episodes {len(res.metrics.get('avoidance_intervals', []))}")
+    console.print(_separation_line(res.metrics))
     if abl is not None:
         console.print(_ablation_line(res.metrics, abl.metrics))
     _print_verdict(console, verdict)
@@ -214,7 +218,9 @@ def _run_batch(mission: Mission, args: argparse.Namespace, out: Path, avoidance:
     console.print(_distribution_table(summary))
     console.print(f"runs with violations {summary['runs_with_violations']}/{args.seeds}, "
                   f"not settled {summary['runs_not_settled']}/{args.seeds}, "
-                  f"with collisions {summary['runs_with_collisions']}/{args.seeds}")
+                  f"with collisions {summary['runs_with_collisions']}/{args.seeds}, "
+                  f"with separation violations {summary['runs_with_separation_violations']}/"
+                  f"{args.seeds} (< {summary['separation']:g} m)")
     _print_verdict(console, summary["verdict"])
     _print_paths(console, {"montecarlo": path})
     return 0
@@ -330,6 +336,7 @@ def _distribution_table(summary: dict[str, Any]) -> Any:
         "max_xi2": "max |ξ2| (< 1)",
         "final_error_over_rho_inf": "final |e| / ρ∞ (< 1)",
         "min_clearance_to_radius": "min distance - R, m (> 0)",
+        "min_separation": f"min vehicle distance, m (>= {summary['separation']:g})",
     }
     table = Table(title=f"{summary['seeds']} seeds from {summary['seed_base']}, worst per seed",
                   title_justify="left")
@@ -340,6 +347,16 @@ def _distribution_table(summary: dict[str, Any]) -> Any:
     for key, dist in summary["distribution"].items():
         table.add_row(labels.get(key, key), *(_f(dist.get(s), 3) for s in stats))
     return table
+
+
+def _separation_line(m: dict[str, Any]) -> str:
+    if m.get("min_separation") is None:
+        return "vehicle separation: no two vehicles airborne together"
+    a, b = m["min_separation_pair"]
+    return (f"vehicle separation: min {_f(m['min_separation'])} m (vehicles {a} and {b} at "
+            f"t = {_f(m['min_separation_t'])} s) against {m['separation']:g} m; "
+            f"{m['separation_violations']} samples x pairs below it, {m['vehicle_collisions']} "
+            f"below 2 radius")
 
 
 def _ablation_line(metrics: dict[str, Any], ablation: dict[str, Any]) -> str:

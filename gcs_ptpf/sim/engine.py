@@ -16,8 +16,10 @@ from numpy.typing import NDArray
 from gcs_ptpf.core.controller import saturate_kernel
 from gcs_ptpf.core.jit import kernel
 from gcs_ptpf.core.law import law_kernel
-from gcs_ptpf.metrics import metrics_kernel
-from gcs_ptpf.plant import hold_kernel, near_ground, step_kernel
+from gcs_ptpf.core.separation import separation_kernel
+from gcs_ptpf.core.setpoint import commit_kernel, law_inputs_kernel
+from gcs_ptpf.metrics import metrics_kernel, oscillation_kernel
+from gcs_ptpf.plant import hold_kernel, near_ground, respond_kernel, step_kernel
 
 #: rows of the per-tick vehicle record (K, 8, N, 3)
 RECORD_ROWS = ("P", "Q", "u", "q1", "v", "xi1", "xi2", "u_avoid")
@@ -36,6 +38,11 @@ def run_ticks(
     acc: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
                NDArray, NDArray, NDArray, NDArray, NDArray],
     rec: tuple[NDArray, NDArray, NDArray, NDArray, NDArray],
+    resp: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
+                NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
+                NDArray],
+    resp_c: NDArray,
+    vsep: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray],
 ) -> None:
     """Simulate ticks ``k0 .. k1 - 1`` (tables are indexed from ``k0``), in place.
 
@@ -44,7 +51,17 @@ def run_ticks(
     a_max, ground?, has disturbance?, last tick]. ``law`` and ``law_c`` hold the law's
     arrays and scalars (see :class:`~gcs_ptpf.core.law.LawArrays`); ``tables`` the chunk's time
     tables; ``acc`` the metric accumulators; ``rec`` the record arrays (written every
-    ``every`` ticks when ``every > 0``).
+    ``every`` ticks when ``every > 0``). ``resp`` and ``resp_c`` drive vehicles with a response
+    model (:func:`~gcs_ptpf.plant.respond_kernel`) and the setpoint modes and prediction of
+    :mod:`gcs_ptpf.core.setpoint`: ``resp`` = (S, H, H's head, I, reference P, reference V,
+    previous command, command ring, wP, wQ, tau, C, Dm, lim, law P, law Q, setpoint (3, N, 3),
+    oscillation counts, last command (:func:`~gcs_ptpf.metrics.oscillation_kernel`));
+    ``resp_c`` = [response on?, mode, predict?, leash_p, leash_v, jerk step, spool-up s, last
+    settling time, the law's a_max]. The
+    delay queue ``pending`` holds whole setpoints (d, 3, N, 3). ``vsep`` = (ids, groups,
+    vehicle-avoidance constants, judged mask, nearest-neighbour distances, separation floats,
+    separation counts): the law's vehicle avoidance and the separation metrics
+    (:func:`~gcs_ptpf.core.separation.separation_kernel`).
     """
     P, Q, A, pending, head, d_sub = plant
     hc, hp, nsub_f, tau, a_veh, ground_f, has_d_f, last_f = (
@@ -64,6 +81,15 @@ def run_ticks(
     (max_xi1, max_xi2, viol1, viol2, final_err, min_dist, coll, peak, sat_n, nonf_n,
      active_n, active_hist, raw_peak) = acc
     rec_t, rec_vec, rec_env, rec_obs, rec_active = rec
+    v_ids, v_grp, vc, v_judged, v_near, sep_f, sep_i = vsep
+    (S, Hh, rhead, Iv, Pr, Vr, u_prev, ring, wP_pred, wQ_pred, tau_pred, Cr, Dm, lim, PL, QL,
+     setp, osc, u_last) = resp
+    t_settle, a_law = resp_c[7], resp_c[8]
+    use_resp = resp_c[0] > 0.5
+    mode = int(resp_c[1])
+    predict = resp_c[2] > 0.5
+    leash_p, leash_v, jerk_step, spool = resp_c[3], resp_c[4], resp_c[5], resp_c[6]
+    shaped = use_resp or mode > 0 or predict or np.isfinite(jerk_step)
     n = P.shape[0]
     delay = pending.shape[0]
     terms = np.empty((7, n, 3))
@@ -73,13 +99,25 @@ def run_ticks(
         j = k - k0
         t = ts[j]
         ref = ref_tab[j] if k > 0 else no_ref  # sub-steps of [t_(k-1), t_k)
+        if shaped:
+            law_inputs_kernel(mode, P, Q, Pr, Vr, leash_p, leash_v, predict, ring, wP_pred, wQ_pred,
+                              tau_pred, PL, QL)
+        else:
+            PL[:] = P
+            QL[:] = Q
         u, norm, sat, nonf, active = law_kernel(
-            F, idx, w, D, b, ref, Fb, fc, hf, P, Q, delta, gamma, rho1_tab[j], rho2_tab[j],
+            F, idx, w, D, b, ref, Fb, fc, hf, PL, QL, delta, gamma, rho1_tab[j], rho2_tab[j],
             K1, K2, v_max, feedforward, a_max, avoid_form, K3, ac, obs_tab[j], Q_ob, radius,
-            a_printed, terms, u_av)
+            a_printed, terms, u_av, v_ids, v_grp, vc)
+        if shaped:
+            commit_kernel(mode, u, u_prev, jerk_step, Pr, Vr, hc, ring, setp)
+        else:
+            setp[2] = u
+        oscillation_kernel(t, u, u_last, a_law, t_settle, osc)
         metrics_kernel(t, P, Q, F[0], terms[2], rho1_tab[j], rho2_tab[j], Pd_tab[j], u, delta,
                        gamma, settle, obs_tab[j], radius, max_xi1, max_xi2, viol1, viol2,
                        final_err, min_dist, coll, peak)
+        separation_kernel(t, P, v_grp, v_judged, v_near, sep_f, sep_i)
         raw_peak[:] = np.maximum(raw_peak, norm)
         sat_n += np.where(sat, 1, 0)
         nonf_n += np.where(nonf, 1, 0)
@@ -107,11 +145,17 @@ def run_ticks(
         if delay > 0:
             h0 = head[0]
             applied = pending[h0].copy()
-            pending[h0] = u
+            pending[h0] = setp
             head[0] = (h0 + 1) % delay
         else:
-            applied = u
-        uc = saturate_kernel(applied, a_veh)[0]
+            applied = setp.copy()
+        if use_resp:
+            for s in range(nsub):
+                d = d_sub[j, s] if has_d else zero
+                respond_kernel(P, Q, A, S, Hh, rhead, Iv, applied, mode, Cr, Dm, lim, spool, a_veh,
+                               d, hp, t + s * hp, ground)
+            continue
+        uc = saturate_kernel(applied[2], a_veh)[0]
         if ground and near_ground(P, Q, A, uc, hc):
             for s in range(nsub):
                 d = d_sub[j, s] if has_d else zero

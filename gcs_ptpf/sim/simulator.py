@@ -26,11 +26,13 @@ from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.filters import substep_count
 from gcs_ptpf.core.jit import backend, choose
 from gcs_ptpf.core.law import FormationLaw, LawConfig
+from gcs_ptpf.core.setpoint import predictor_length, predictor_weights
 from gcs_ptpf.disturbance import PaperDisturbance
 from gcs_ptpf.errors import MissionError
-from gcs_ptpf.metrics import MetricsAccumulator
-from gcs_ptpf.mission import Mission, random_spawn
-from gcs_ptpf.plant import Plant
+from gcs_ptpf.metrics import MetricsAccumulator, separation_settings
+from gcs_ptpf.mission import Mission, assign_slots, random_spawn
+from gcs_ptpf.plant import Plant, ResponsePlant
+from gcs_ptpf.response import SETPOINT_MODES, ResponseModel
 from gcs_ptpf.sim.engine import run_ticks
 from gcs_ptpf.trajectory import Trajectory
 
@@ -119,7 +121,10 @@ def _run(
     acc = MetricsAccumulator(
         cfg.delta, cfg.gamma, rho_inf, settle_T, obstacles.radius, a_max=cfg.controller.a_max,
         track_intervals=track_intervals, vehicle_numbers=numbers,
+        **separation_settings(mission), groups=la.groups,
     )
+    vsep = (la.ids, la.groups, la.vc_for(n), np.ones(n, dtype=np.bool_), acc.sep.near, acc.sep.f,
+            acc.sep.i)
     every = max(1, round(mission.control_rate / record_rate)) if record else 0
     n_rec = (steps - 1) // every + 1 if record else 0
     rec = (np.zeros(n_rec), np.zeros((n_rec, 8, n, 3)), np.zeros((n_rec, 3, 3)),
@@ -127,7 +132,7 @@ def _run(
     nf = substep_count(hc, cfg.filter)
     hf = hc / nf
     delay = mission.delay_steps
-    pending = np.zeros((delay, n, 3))
+    pending = np.zeros((delay, 3, n, 3))
     head = np.zeros(1, dtype=np.int64)
     p = mission.vehicles.plant
     has_d = disturbance is not None and disturbance.bound.any()
@@ -142,6 +147,8 @@ def _run(
     no_ref = np.zeros((0, 2, 3))
     hist_on = track_intervals and m > 0
     # Chunks bound the memory of the time tables (the disturbance table dominates).
+    resp, resp_c = response_arrays(mission, P0, hc, hp, acc, float(settle_T.max()), cfg.controller.a_max)
+    acc.dt = hc
     chunk = max(1, min(steps, 2_000_000 // max(1, nsub * n * 3), 4096))
     wall0 = time.perf_counter()
     for k0 in range(0, steps, chunk):
@@ -162,7 +169,7 @@ def _run(
                 acc.min_distance, acc.collisions, acc.peak_accel, acc.saturated, acc.nonfinite,
                 acc.active_samples, hist, acc.raw_peak)
         choose(run_ticks, n)(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
-                  law_arrays, law_c, tables, accs, rec)
+                  law_arrays, law_c, tables, accs, rec, resp, resp_c, vsep)
         if hist_on:
             acc.fold_activity(ts, hist)
         if progress is not None:
@@ -190,6 +197,44 @@ def _run(
     return SimulationResult(metrics, traj, wall, T)
 
 
+def response_arrays(mission: Mission, P0: NDArray[np.float64], hc: float, hp: float,
+                    acc: MetricsAccumulator, t_settle: float, a_law: float,
+                    ) -> tuple[tuple[NDArray, ...], NDArray[np.float64]]:
+    """The response plant's and the setpoint generator's arrays for :func:`run_ticks`.
+
+    Vehicles start at rest at ``P0``; the reference (reference modes) starts on them.
+    """
+    n = P0.shape[0]
+    fl = mission.flight
+    models = mission_responses(mission, n)
+    mode = SETPOINT_MODES.index(fl.setpoint)
+    if models is not None:
+        rp = ResponsePlant(P0, models, hp, mission.vehicles.plant.a_max, mission.vehicles.plant.ground)
+        S, H, rhead, Iv, C, Dm, lim, spool = rp.S, rp.H, rp.head, rp.I, rp.C, rp.Dm, rp.lim, rp.spool
+        tau = np.stack([m.effective_delay() for m in models])
+    else:
+        S, H, rhead, Iv = np.zeros((n, 3)), np.zeros((1, n, 3)), np.zeros(1, dtype=np.int64), np.zeros((n, 3))
+        C, Dm, lim, spool = np.zeros((6, n, 3)), np.zeros(n * 3, dtype=np.int64), np.zeros((2, n)), 0.0
+        tau = np.full((n, 3), mission.vehicles.plant.lag + mission.delay_steps * hc)
+    predict = fl.predict and bool(tau.any())
+    length = predictor_length(tau, hc) if predict else 0
+    wP, wQ = predictor_weights(tau, hc, length)
+    resp = (S, H, rhead, Iv, P0.copy(), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((length, n, 3)),
+            wP, wQ, np.ascontiguousarray(tau), C, Dm, lim, np.zeros((n, 3)), np.zeros((n, 3)),
+            np.zeros((3, n, 3)), acc.osc, acc.u_last)
+    resp_c = np.array([1.0 if models is not None else 0.0, float(mode), 1.0 if predict else 0.0,
+                       fl.leash_m, fl.leash_m_s, fl.jerk_max * hc, spool, t_settle, a_law])
+    return resp, resp_c
+
+
+def mission_responses(mission: Mission, n: int) -> list[ResponseModel] | None:
+    """Per vehicle response models for ``n`` simulated vehicles (a batch repeats the mission's)."""
+    r = mission.vehicles.response
+    if r is None:
+        return None
+    return [r[i % len(r)] for i in range(n)]
+
+
 def simulate_batch(
     mission: Mission,
     seeds: int,
@@ -210,9 +255,13 @@ def simulate_batch(
         )
     n = mission.vehicles.count
     cfg = law_config_for(mission, avoidance=avoidance)
-    starts = np.concatenate(
-        [random_spawn(box[0], box[1], n, seed_base + s) for s in range(seeds)], axis=0
-    )
+    slots = cfg.reference.position(0.0) + cfg.delta
+
+    def start(seed: int) -> NDArray[np.float64]:
+        pos = random_spawn(box[0], box[1], n, seed, box[2])
+        return assign_slots(pos, slots) if box[3] == "nearest" else pos
+
+    starts = np.concatenate([start(seed_base + s) for s in range(seeds)], axis=0)
     # Widening is not allowed: every start must meet |e(0)| < rho0 like a single run.
     e0 = starts - (cfg.reference.position(0.0) if cfg.filter_initial == "reference" else 0.0) \
         - np.tile(cfg.delta, (seeds, 1))
@@ -223,6 +272,7 @@ def simulate_batch(
         graph=cfg.graph.replicate(seeds),
         delta=np.tile(cfg.delta, (seeds, 1)),
         gamma=np.tile(cfg.gamma, (seeds, 1)),
+        groups=np.repeat(np.arange(seeds, dtype=np.int64), n),  # the copies never meet
     )
     dist = mission.disturbance
     if dist.kind == "paper":
@@ -261,6 +311,10 @@ def _batch_summary_nan(m: dict[str, Any], seeds: int, n: int, seed_base: int) ->
     }
     min_d = np.array([[o["min_distance"] - o["radius"] for o in v["obstacles"]] or [np.inf]
                       for v in veh]).reshape(seeds, n, -1).min(axis=(1, 2))
+    min_sep = np.array([np.inf if v["min_separation"] is None else v["min_separation"]
+                        for v in veh]).reshape(seeds, n).min(axis=1)
+    min_sep = np.where(min_sep >= 1e308, np.inf, min_sep)
+    sep, coll = m["separation"], 2.0 * m["vehicle_radius"]
 
     def dist(a: NDArray) -> dict[str, float]:
         q = np.nanpercentile(a, [0, 50, 90, 99, 100])
@@ -271,10 +325,14 @@ def _batch_summary_nan(m: dict[str, Any], seeds: int, n: int, seed_base: int) ->
         "seed_base": seed_base,
         "vehicles_per_seed": n,
         "distribution": {k: dist(v) for k, v in per_seed.items()}
-        | {"min_clearance_to_radius": dist(min_d)},
+        | {"min_clearance_to_radius": dist(min_d), "min_separation": dist(min_sep)},
         "runs_with_violations": int(np.sum((per_seed["max_xi1"] >= 1) | (per_seed["max_xi2"] >= 1))),
         "runs_not_settled": int(np.sum(~(per_seed["final_error_over_rho_inf"] < 1))),
-        "runs_with_collisions": int(np.sum(min_d < 0)),
+        "runs_with_collisions": int(np.sum((min_d < 0) | (min_sep < coll))),
+        "runs_with_separation_violations": int(np.sum(min_sep < sep)),
+        "separation": sep,
+        "separation_violations": m["separation_violations"],
+        "vehicle_collisions": m["vehicle_collisions"],
         "violations": m["violations"],
         "collisions": m["collisions"],
         "peak_accel": m["peak_accel"],

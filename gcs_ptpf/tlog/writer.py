@@ -4,10 +4,17 @@ Each record is the 8-byte big-endian microsecond Unix time of the message follow
 MAVLink packet, exactly as QGroundControl and MAVProxy write them, so MAVExplorer, QGC and
 ``pymavlink.mavutil.mavlink_connection(path)`` read the result. The live loop calls ``write``
 with the bytes of every packet it receives and every packet it sends, from any thread.
+
+Durable: what is written reaches the operating system at least every ``flush_interval`` (0.1 s,
+from ``write`` and from a background thread when nothing is written), so a ground station killed
+outright (SIGKILL, a crash) leaves a log complete to within that interval; ``close`` flushes
+and fsyncs.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import struct
 import threading
 import time
@@ -48,12 +55,28 @@ class TlogWriter:
     """
 
     def __init__(
-        self, path: str | Path, *, append: bool = False, buffer_size: int = 1 << 16
+        self, path: str | Path, *, append: bool = False, buffer_size: int = 1 << 16,
+        flush_interval: float | None = 0.1,
     ) -> None:
         self.path = Path(path)
         self._file: BinaryIO = open(self.path, "ab" if append else "wb", buffering=buffer_size)  # noqa: SIM115
         self._lock = threading.Lock()
         self.records = 0
+        self.flush_interval = flush_interval
+        self._flushed = time.monotonic()
+        self._dirty = False
+        self._done = threading.Event()
+        self._flusher: threading.Thread | None = None
+        if flush_interval is not None:
+            self._flusher = threading.Thread(target=self._flush_loop, name="tlog-flush", daemon=True)
+            self._flusher.start()
+
+    def _flush_loop(self) -> None:
+        """Flush what ``write`` left in the buffer when no further write came to flush it."""
+        assert self.flush_interval is not None
+        while not self._done.wait(self.flush_interval / 2):
+            if self._dirty and time.monotonic() - self._flushed >= self.flush_interval / 2:
+                self.flush()
 
     def write(self, packet: bytes | bytearray | memoryview, time_us: int | None = None) -> None:
         n = packet_length(packet)
@@ -68,6 +91,12 @@ class TlogWriter:
                 raise ValueError(f"{self.path}: writer is closed")
             self._file.write(record)
             self.records += 1
+            self._dirty = True
+            if self.flush_interval is not None:
+                now = time.monotonic()
+                if now - self._flushed >= self.flush_interval:
+                    self._file.flush()
+                    self._flushed, self._dirty = now, False
 
     def write_message(self, msg: Any, time_us: int | None = None, mav: Any = None) -> None:
         """Write a pymavlink message: its bytes as received or packed, else packed with ``mav``."""
@@ -82,11 +111,19 @@ class TlogWriter:
         with self._lock:
             if not self._file.closed:
                 self._file.flush()
+                self._flushed, self._dirty = time.monotonic(), False
 
     def close(self) -> None:
+        """Flush, fsync (the log survives a power cut after this) and close."""
+        self._done.set()
         with self._lock:
             if not self._file.closed:
+                self._file.flush()
+                with contextlib.suppress(OSError):  # a pipe or a file system without fsync
+                    os.fsync(self._file.fileno())
                 self._file.close()
+        if self._flusher is not None and self._flusher is not threading.current_thread():
+            self._flusher.join(1.0)
 
     @property
     def closed(self) -> bool:

@@ -182,10 +182,16 @@ def fly(mission: Mission, *, speedup: float = SPEEDUP, transport: str | Sequence
     """
     n = mission.vehicles.count
     transports = [transport] * n if isinstance(transport, str) else list(transport)
-    kw: dict[str, Any] = {"speedup": speedup, "telemetry_rate": mission.flight.rate}
+    # The ground station's law is designed for the paper's double integrator: the mock's
+    # ``ideal`` response unless a test asks for another (``mock={"response": "px4"}``).
+    kw: dict[str, Any] = {"speedup": speedup, "telemetry_rate": mission.flight.rate,
+                          "response": "ideal"}
     if any(t == "tcp" for t in transports):
         kw["transport"] = "both" if any(t == "udp" for t in transports) else "tcp"
     kw.update(mock or {})
+    # ArduCopter's default GUID_TIMEOUT (3 s) exceeds flight.max_stall (1 s): the ground station
+    # refuses it; the mock's ArduCopters are set as a user would set theirs
+    kw["params"] = {"GUID_TIMEOUT": 1.0, **(kw.get("params") or {})}
     with MockProcess(mission=mission, **kw) as mp:
         if before is not None:
             before(mp)
@@ -226,12 +232,13 @@ def fly(mission: Mission, *, speedup: float = SPEEDUP, transport: str | Sequence
                     link.close()
         if linger > 0:
             _wait_sim(mp, mp.truth().t + linger)
+        after = mp.truth()  # the ground truth once the run (and the linger) is over
         status = [mp.vehicle_status(i) for i in range(n)]
         ports = list(mp.ports)
     if runner.hook_errors:
         raise runner.hook_errors[0]
     return Flight(mission, runner, result, error, status, ports, tlog,
-                  {"truth_times": np.array(truth_times)})
+                  {"truth_times": np.array(truth_times), "truth_after": after})
 
 
 def _wait_sim(mp: MockProcess, t_sim: float, wall_limit: float = 60.0) -> None:

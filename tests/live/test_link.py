@@ -196,6 +196,6 @@ def test_with_a_signing_key_unsigned_frames_are_left_to_pymavlinks_checks() -> N
         link.conn.mav.signing.allow_unsigned_callback = None  # refuse unsigned frames
         _feed(link, base, _datagrams()[1:2])  # an unsigned LOCAL_POSITION_NED
         assert link.local is None and link.counters.local_positions == 0
-        assert link.counters.bad >= 1
+        assert link.counters.unsigned >= 1  # refused, and counted as unsigned
     finally:
         link.close()

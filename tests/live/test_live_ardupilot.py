@@ -52,12 +52,12 @@ def _heartbeat_modes(tlog: Path) -> dict[int, list[int]]:
     return seq
 
 
-def test_ardupilot_over_tcp_guided_takeoff_accel_and_brake_loiter(tmp_path: Path) -> None:
+def test_ardupilot_over_tcp_guided_takeoff_accel_and_brake_hold(tmp_path: Path) -> None:
     mission = paper(duration=DURATION)
     n = mission.vehicles.count
     tlog = tmp_path / "ap.tlog"
     f = fly(mission, transport="tcp", mock={"autopilot": "ardupilot"}, hooks=[(STATUS_AT, _status)],
-            tlog=tlog)
+            tlog=tlog, linger=3.0)
     assert all(link.endpoint.startswith("tcp:127.0.0.1:") for link in f.runner.links)
     assert all(link.autopilot == "ardupilot" for link in f.runner.links)
     ready = [e for e in f.runner.events if e["kind"] == "ready"]
@@ -77,13 +77,18 @@ def test_ardupilot_over_tcp_guided_takeoff_accel_and_brake_loiter(tmp_path: Path
     for i, s in enumerate(f.status):
         assert set(s["setpoints"]) == {"accepted"}, (i, s["setpoints"])
         assert s["setpoints"]["accepted"] >= m["ticks"], (i, s["setpoints"], m["ticks"])
-        # the end: BRAKE then LOITER, armed, in the air
-        assert s["custom_mode"] == AP_LOITER and s["armed"], (i, s)
-    assert np.all(f.result.truth_trajectory.P[-1, :, 2] > 1.0)
+        # the end: BRAKE, which holds position and altitude (3 simulated s later: still
+        # BRAKE, armed, at the same height; LOITER without RC would have descended)
+        assert s["custom_mode"] == AP_BRAKE and s["armed"], (i, s)
+    z_end = f.result.truth_trajectory.P[-1, :, 2]
+    assert np.all(z_end > 1.0)
+    z_after = f.extra["truth_after"].positions[:, 2]
+    # (braking from the formation's climb overshoots a little: measured up to 0.55 m)
+    assert np.all(np.abs(z_after - z_end) < 1.0) and np.all(z_after > 1.0), (z_end, z_after)
     modes = _heartbeat_modes(tlog)
     for sysid in range(1, n + 1):
         seq = modes[sysid]
-        assert seq[-3:] == [AP_GUIDED, AP_BRAKE, AP_LOITER], (sysid, seq)
+        assert seq[-2:] == [AP_GUIDED, AP_BRAKE], (sysid, seq)
     kinds = [e["kind"] for e in f.runner.events if e["kind"] in ("stopped", "stop_failed")]
     assert kinds == ["stopped"] * n
 
@@ -106,7 +111,7 @@ def test_mixed_px4_udp_and_ardupilot_tcp_fly_one_formation() -> None:
     assert m["stop_reason"] == "mission complete" and m["vehicles_out"] == []
     assert_guarantees(m, settled=False)
     for i, s in enumerate(f.status):
-        assert s["custom_mode"] == (AP_LOITER if MIXED[i] == "ardupilot" else PX4_HOLD), (i, s["mode"])
+        assert s["custom_mode"] == (AP_BRAKE if MIXED[i] == "ardupilot" else PX4_HOLD), (i, s["mode"])
         assert s["armed"] and set(s["setpoints"]) == {"accepted"}, (i, s)
 
 
@@ -135,4 +140,35 @@ def test_dead_ardupilot_tcp_vehicle_is_lost_and_does_not_stall_the_others() -> N
     assert_guarantees(m, numbers=others, settled=False)
     for i, s in enumerate(f.status):
         if i != dead:
-            assert s["custom_mode"] == AP_LOITER and s["setpoints"]["accepted"] >= m["ticks"], (i, s)
+            assert s["custom_mode"] == AP_BRAKE and s["setpoints"]["accepted"] >= m["ticks"], (i, s)
+
+
+def test_brake_hold_keeps_position_and_altitude() -> None:
+    """The default ArduPilot hold (flight.hold = "position"): BRAKE, confirmed by ACK and
+    heartbeat, and 5 simulated seconds later still BRAKE, armed, at its height (the test
+    below: LOITER, without RC, descends)."""
+    mission = paper(duration=4.0)
+    f = fly(mission, transport="tcp", mock={"autopilot": "ardupilot"}, linger=5.0)
+    for i, s in enumerate(f.status):
+        assert s["custom_mode"] == AP_BRAKE and s["armed"], (i, s["mode"])
+    kinds = [e["kind"] for e in f.runner.events if e["kind"] in ("stopped", "stop_failed")]
+    assert kinds == ["stopped"] * mission.vehicles.count
+    z_end = f.result.truth_trajectory.P[-1, :, 2]
+    z_after = f.extra["truth_after"].positions[:, 2]
+    assert np.all(np.abs(z_after - z_end) < 1.0) and np.all(z_after > 1.0), (z_end, z_after)
+    xy = np.linalg.norm(f.extra["truth_after"].positions[:, :2] - f.result.truth_trajectory.P[-1, :, :2],
+                        axis=1)
+    assert np.all(xy < 3.0), xy  # braked to a stop near where the stop came
+
+
+def test_loiter_hold_only_when_asked_and_it_descends_without_rc() -> None:
+    """flight.hold = "loiter": BRAKE then LOITER, as asked. LOITER follows the pilot's throttle;
+    without RC (the mock, like a vehicle with no transmitter) it descends: the reason the
+    default hold is BRAKE, which the test above sees hold its altitude."""
+    mission = paper(duration=4.0, hold="loiter")
+    f = fly(mission, transport="tcp", mock={"autopilot": "ardupilot"}, linger=5.0)
+    for i, s in enumerate(f.status):
+        assert s["custom_mode"] == AP_LOITER, (i, s["mode"])
+    z_end = f.result.truth_trajectory.P[-1, :, 2]
+    z_after = f.extra["truth_after"].positions[:, 2]
+    assert np.all(z_after < z_end - 0.5), (z_end, z_after)

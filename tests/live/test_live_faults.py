@@ -33,6 +33,7 @@ from live_harness import (
     PAPER_FLIGHT,
     PX4_HOLD,
     PX4_OFFBOARD,
+    ROOT,
     ProbeRunner,
     assert_guarantees,
     fly,
@@ -44,6 +45,7 @@ from pymavlink import mavutil
 
 from gcs_ptpf.errors import StartupError
 from gcs_ptpf.live.runner import LiveRunner
+from gcs_ptpf.mission import load_mission
 from sitl_mock.links import free_port_base
 
 pytestmark = pytest.mark.network
@@ -81,6 +83,16 @@ def test_silenced_vehicle_is_lost_in_time_and_the_others_keep_their_guarantees()
     # the others keep every guarantee, judged from the truth, vehicle by vehicle
     others = [n for n in range(1, mission.vehicles.count + 1) if n != SILENCED + 1]
     assert_guarantees(m, numbers=others, settled=False)
+    # ... and the lost one is judged only while it flew (before: its frozen state, scored
+    # against a formation flying on, gave max xi1 >> 1): the whole run's verdict stays clean
+    lost = f.vehicle_metrics(SILENCED + 1)
+    assert lost["violations"] == 0 and max(lost["max_xi1"].values()) < 1.0, lost
+    assert m["violations"] == 0 and m["verdict"]["envelopes_held"], m["verdict"]
+    assert m["verdict"]["vehicles_completed"] == f"5 of {mission.vehicles.count} vehicles completed"
+    assert m["exit_code"] == 3 and m["vehicles_completed"] == 5
+    assert out[0]["position"] is not None and len(out[0]["position"]) == 3
+    assert out[0]["last_sample_t"] <= lost_at - 0.9 * timeout
+    assert 0 < lost["samples"] < f.vehicle_metrics(1)["samples"]
     # the run went on to the end, the lost vehicle's commands stopped, the others' did not
     expected = round(mission.duration * mission.flight.rate) + 1
     assert m["ticks"] + m["missed_ticks"] == pytest.approx(expected, abs=2)
@@ -94,6 +106,57 @@ def test_silenced_vehicle_is_lost_in_time_and_the_others_keep_their_guarantees()
     stop = {e["vehicle"]: e["kind"] for e in f.runner.events if e["kind"] in ("stopped", "stop_failed")}
     assert stop.pop(SILENCED + 1) == "stop_failed"  # no ACK can come back from a silent vehicle
     assert set(stop.values()) == {"stopped"}
+
+
+def test_a_dead_px4_is_judged_only_while_it_flew() -> None:
+    """Three sprayers, vehicle 2's autopilot dies at 3 s (it falls): the verdict of the flight
+    is the other two's, clean (this once read "max xi1 12.7, envelopes_held false", the dead
+    vehicle's fall scored against a formation flying on); the dead one is reported apart."""
+    mission = replace(load_mission(ROOT / "mission_configs" / "field_lawnmower.toml"), duration=8.0)
+    f = fly(mission, hooks=[(3.0, lambda r: r.mock.kill(1))])  # type: ignore[attr-defined]
+    m = f.truth
+    assert m["stop_reason"] == "mission complete" and m["exit_code"] == 3
+    assert m["verdict"]["vehicles_completed"] == "2 of 3 vehicles completed"
+    assert m["verdict"]["envelopes_held"] and m["violations"] == 0, m["verdict"]
+    assert m["max_xi1"] < 1.0 and m["max_xi2"] < 1.0, (m["max_xi1"], m["max_xi2"])
+    out = m["vehicles_out"]
+    assert [o["vehicle"] for o in out] == [2] and "telemetry lost" in out[0]["reason"]
+    assert 3.0 <= out[0]["t"] <= 3.0 + 0.6 and len(out[0]["position"]) == 3
+    assert out[0]["last_sample_t"] < out[0]["t"]
+
+
+def test_all_vehicles_out_ends_the_flight_at_once() -> None:
+    """Every vehicle silenced at 2 s of a 20 s mission: the flight ends when the last is
+    reported lost (not 18 s of "mission" on stale states later), "all vehicles out", exit 4."""
+    mission = paper(duration=20.0)
+    timeout = mission.flight.telemetry_timeout
+    h = 1.0 / mission.flight.rate
+    n = mission.vehicles.count
+
+    def silence_all(runner: ProbeRunner) -> tuple[float, float]:
+        before = runner.mock.truth().t  # type: ignore[attr-defined]
+        runner.mock.silence(None)  # type: ignore[attr-defined]
+        after = runner.mock.truth().t  # type: ignore[attr-defined]
+        return runner.mission_time(before), runner.mission_time(after)
+
+    f = fly(mission, hooks=[(2.0, silence_all)])
+    m = f.truth
+    before, after = f.runner.hook_results[0]
+    _earliest, latest = loss_window((before, after), timeout, h)
+    assert m["stop_reason"] == "all vehicles out"
+    assert m["exit_code"] == 4 and m["vehicles_completed"] == 0
+    assert m["verdict"]["vehicles_completed"] == f"0 of {n} vehicles completed"
+    assert not m["verdict"]["all_vehicles_completed"]
+    assert m["t_end"] <= latest + h, (m["t_end"], latest)  # ended with the last loss
+    assert m["ticks"] + m["missed_ticks"] <= round(latest / h) + 3
+    out = m["vehicles_out"]
+    assert sorted(o["vehicle"] for o in out) == list(range(1, n + 1))
+    for o in out:
+        assert "telemetry lost" in o["reason"] and o["t"] <= latest and len(o["position"]) == 3
+    # judged while they flew: up to the silence (not on 18 s of frozen states after it)
+    assert all(v["samples"] <= round(latest / h) + 3 for v in m["vehicles"]), m["vehicles"]
+    assert m["max_xi1"] < 1.0, [v["max_xi1"] for v in m["vehicles"]]
+    assert not m["verdict"]["settled_within_rho_inf"]  # nobody flew to the settling time
 
 
 # --- stopping: stop_event, SIGTERM, SIGINT ---------------------------------------------------
@@ -295,6 +358,61 @@ def test_foreign_system_packets_change_nothing() -> None:
     for i, s in enumerate(f.status):  # every setpoint the vehicles got was a valid one
         assert set(s["setpoints"]) == {"accepted"}, (i, s["setpoints"])
         assert s["custom_mode"] == PX4_HOLD
+
+
+def test_a_spoofer_with_the_vehicles_system_id_never_gets_a_setpoint(tmp_path: Path) -> None:
+    """On udpin links, datagrams from another address carrying each vehicle's own system id
+    (a heartbeat and a position 500 m away): counted spoofed, reported, not one setpoint or
+    command sent to the spoofer, nothing believed."""
+    mission = paper(duration=6.0)
+    n = mission.vehicles.count
+    sent = [0] * n
+    got = [0] * n
+
+    def spoof(runner: ProbeRunner) -> None:
+        socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+        mavs = [mavutil.mavlink.MAVLink(None, srcSystem=i + 1, srcComponent=1) for i in range(n)]
+        try:
+            for s_ in socks:
+                s_.bind(("127.0.0.1", 0))
+                s_.setblocking(False)
+            for k in range(40):
+                for i, (s_, mv) in enumerate(zip(socks, mavs, strict=True)):
+                    port = runner.mock.send_port(i)  # type: ignore[attr-defined]
+                    hb = bytes(mv.heartbeat_encode(2, 12, 0x81, 6 << 16, 4).pack(mv))
+                    s_.sendto(hb, ("127.0.0.1", port))
+                    s_.sendto(bytes(mv.local_position_ned_encode(10_000 + k, 400.0, -300.0, -50.0, 0, 0, 0)
+                                    .pack(mv)), ("127.0.0.1", port))
+                    sent[i] += 2
+                time.sleep(0.01)
+            time.sleep(0.5)  # 25 ticks at 2x: a link following the last sender would leak here
+            for i, s_ in enumerate(socks):
+                while True:
+                    try:
+                        s_.recvfrom(65536)
+                    except BlockingIOError:
+                        break
+                    got[i] += 1
+        finally:
+            for s_ in socks:
+                s_.close()
+
+    f = fly(mission, hooks=[(2.0, spoof)], tlog=tmp_path / "spoofed.tlog")
+    m = f.truth
+    assert got == [0] * n, got  # not one setpoint, heartbeat or command to the spoofer
+    from gcs_ptpf.tlog import read_tlog
+
+    lp = read_tlog(tmp_path / "spoofed.tlog").table("LOCAL_POSITION_NED")
+    assert len(lp) > 100 and float(abs(lp["x"]).max()) < 100.0  # nor recorded: a replay is true
+    assert m["stop_reason"] == "mission complete" and m["vehicles_out"] == []
+    for i, link in enumerate(f.runner.links):
+        assert link.counters.spoofed == sent[i] > 0, (i, link.counters)
+    spoofed = [e for e in f.runner.events if e["kind"] == "spoofed"]
+    assert sorted(e["vehicle"] for e in spoofed) == list(range(1, n + 1))
+    assert not [e for e in f.runner.events if e["kind"] == "address_moved"]
+    assert position_gap(f).max() < 0.3  # the forged positions were never believed
+    for i, s_ in enumerate(f.status):
+        assert s_["custom_mode"] == PX4_HOLD, (i, s_["mode"])
 
 
 # --- |e(0)| >= rho0 --------------------------------------------------------------------------

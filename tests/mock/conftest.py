@@ -16,6 +16,9 @@ def make_swarm() -> Iterator[Callable[..., MockSwarm]]:
     made: list[MockSwarm] = []
 
     def factory(count: int = 1, **kwargs: Any) -> MockSwarm:
+        # These tests judge the protocol and state machine against exact kinematics (a pure
+        # double integrator): the ``ideal`` response unless a test asks for another.
+        kwargs.setdefault("response", "ideal")
         s = MockSwarm(count, **kwargs)
         made.append(s)
         return s

@@ -44,7 +44,10 @@ def test_arguments_build_the_swarm() -> None:
         assert s.dialects == ["px4", "px4", "ardupilot"]
         assert [f.loss for f in s.faults] == [0.0, 0.25, 0.0]
         assert all(f.latency == pytest.approx(0.04) for f in s.faults)
-        assert s.plant_params == PlantParams(a_max=6.0, lag=0.05, ground=True)
+        # the mock's own limits object (sitl_mock no longer imports gcs_ptpf.plant)
+        pp = s.plant_params
+        assert (pp.a_max, pp.lag, pp.ground) == (6.0, 0.05, True)
+        assert [r.name for r in s.responses] == ["px4", "px4", "ardupilot"]
         assert type(s.disturbance).__name__ == "GustDisturbance"
         assert np.allclose(s.spawn[:, 0], [0, 5, 10])
         assert s.vehicles[0].params["COM_OF_LOSS_T"] == 0.7

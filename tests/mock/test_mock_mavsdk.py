@@ -105,7 +105,7 @@ async def fly(swarm: MockSwarm) -> dict[str, float]:
 
 @pytest.mark.timeout(180)
 def test_mavsdk_arms_takes_off_flies_acceleration_offboard_and_stops_in_hold() -> None:
-    swarm = MockSwarm(1, speedup=1.0).start()
+    swarm = MockSwarm(1, speedup=1.0, response="ideal").start()  # exact double integrator
     try:
         r = asyncio.run(asyncio.wait_for(fly(swarm), 150))
     finally:

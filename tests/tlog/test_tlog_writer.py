@@ -116,3 +116,24 @@ def test_concurrent_writers_do_not_interleave_records(tmp_path):
             t.join()
     log = read_tlog(path)
     assert len(log) == 800 and log.stats.corrupt == 0
+
+
+def test_records_reach_the_file_within_the_flush_interval_without_close(tmp_path):
+    """A writer never closed (its process killed) has put every record older than
+    flush_interval in the file: by the next write, or by its flusher thread when idle."""
+    path = tmp_path / "live.tlog"
+    packets = sample_packets()
+    w = TlogWriter(path, flush_interval=0.1)
+    try:
+        w.write(packets[0])
+        w.write(packets[1])  # within 0.1 s of the open: may still be buffered
+        deadline = time.monotonic() + 5.0
+        while path.stat().st_size < 8 * 2 + len(packets[0]) + len(packets[1]):
+            assert time.monotonic() < deadline, "the idle flusher never flushed"
+            time.sleep(0.01)
+        time.sleep(0.12)
+        w.write(packets[2])  # > 0.1 s since the last flush: this write flushes
+        assert path.stat().st_size == sum(8 + len(p) for p in packets[:3])
+        assert len(read_tlog(path)) == 3
+    finally:
+        w.close()
