@@ -79,6 +79,7 @@ def worker(quick: bool) -> dict:
             steady = float(np.median(blocks))
             out["step_us"][f"N={n},M={m}" + ("" if veh else ", no vehicle avoidance")] = \
                 f"{first:.0f} / {steady:.0f}"
+    out["shaped_step_us"] = shaped_steps(base, quick)
     for name in ("paper", "paper_intent", "paper_flight", "field_lawnmower"):
         mission = load_mission(ROOT / "mission_configs" / f"{name}.toml")
         simulate(mission, duration=0.5, record=False)  # warm-up
@@ -99,6 +100,65 @@ def worker(quick: bool) -> dict:
                          "final_error_over_rho_inf_max": round(
                              mc.metrics["distribution"]["final_error_over_rho_inf"]["max"], 3)}
     return out
+
+
+def _live_tick(k, law, sh, rows, P, Q, field, h) -> None:
+    """One live-loop tick's core work: filters, then every vehicle's command (and its setpoint)."""
+    t = k * h
+    law.advance(t)
+    if sh is None:
+        law.command_rows(t, rows, P, Q, field.at(t))
+        return
+    PL, QL = sh.law_state(rows, P, Q)
+    o = law.command_rows(t, rows, PL, QL, field.at(t))
+    sh.commit(rows, o.u)
+
+
+def shaped_steps(base, quick: bool) -> dict:
+    """The live loop's step with and without the setpoint modes / prediction (issue 9): the
+    law's step alone, then + :class:`SetpointShaper` (law_state + commit), same placement."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from gcs_ptpf.core.law import FormationLaw, ObstacleField
+    from gcs_ptpf.core.topology import Graph
+    from gcs_ptpf.live.setpoint import SetpointShaper
+    from gcs_ptpf.response import PROFILES
+
+    res: dict = {}
+    for n in (6, 1000):
+        cfg = replace(base.law, graph=Graph.chain(n),
+                      delta=np.arange(1, n + 1)[:, None] * np.array([4.0, 0, 0]),
+                      gamma=np.tile([0.0, 1.0, 0.0], (n, 1)))
+        rng = np.random.default_rng(n)
+        P = cfg.delta + rng.uniform(0, 5, (n, 3)) + np.array([0, 0, 3.0])
+        Q = rng.normal(0, 1, (n, 3))
+        field = ObstacleField(P[:2] + 1.0, rng.normal(0, 1, (2, 3)), np.full(2, 0.3))
+        rows = np.arange(n)
+        h = 0.02
+        reps = max(20, int((1e5 if not quick else 2e4) / n))
+        for label, setpoint, predict in (("step only", None, False),
+                                         ("+ position setpoints", "position+velocity+accel", False),
+                                         ("+ prediction (accel)", "accel", True)):
+            m = replace(base, law=cfg, flight=replace(base.flight, setpoint=setpoint or "accel",
+                                                      predict=predict),
+                        vehicles=replace(base.vehicles, response=(PROFILES["px4"],) * n))
+            law = FormationLaw(cfg)
+            law.start(0.0)
+            sh = SetpointShaper(m, n, h) if setpoint else None
+
+            args = (law, sh, rows, P, Q, field, h)
+            for k in range(1, 50):  # warm-up (compilation)
+                _live_tick(k, *args)
+            blocks = []
+            for b in range(5):
+                t0 = time.perf_counter()
+                for k in range(50 + b * reps, 50 + (b + 1) * reps):
+                    _live_tick(k, *args)
+                blocks.append((time.perf_counter() - t0) / reps * 1e6)
+            res[f"N={n}, {label}"] = round(float(np.median(blocks)), 1)
+    return res
 
 
 def main() -> int:
@@ -122,6 +182,11 @@ def main() -> int:
     print("|---|" + "---:|" * len(results))
     for key in results[0]["step_us"]:
         print(f"| {key} | " + " | ".join(str(r["step_us"][key]) for r in results) + " |")
+    print("\n| live step (us, median of 5 blocks), M = 2 | "
+          + " | ".join(r["backend"] for r in results) + " |")
+    print("|---|" + "---:|" * len(results))
+    for key in results[0]["shaped_step_us"]:
+        print(f"| {key} | " + " | ".join(str(r["shaped_step_us"][key]) for r in results) + " |")
     print("\n| mission (control rate) | " + " | ".join(f"{r['backend']} x real time" for r in results) + " |")
     print("|---|" + "---:|" * len(results))
     for key in results[0]["missions"]:

@@ -22,11 +22,25 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("gcs_ptpf.replay", "re-run the controller on a .tlog, or summarise it"),
     "playback": ("gcs_ptpf.tlog.playback", "serve a .tlog's telemetry on UDP as if live"),
     "identify": ("gcs_ptpf.identify_command", "fit each vehicle's response to acceleration setpoints"),
+    "missions": ("gcs_ptpf.missions_command", "list the shipped missions (usable by name)"),
+    "plan": ("gcs_ptpf.field.plan", "plan a spraying mission from a field boundary (GeoJSON/KML)"),
 }
+
+
+def version() -> str:
+    """The installed distribution's version (importlib.metadata); "unknown" from a bare tree."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("gcs-ptpf")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="gcs-ptpf", description=__doc__.splitlines()[0])
+    parser.add_argument("-V", "--version", action="version", version=f"gcs-ptpf {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_module, help_text) in COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)
@@ -36,8 +50,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     top = build_parser()
-    if not argv or argv[0] in ("-h", "--help"):
+    if not argv:
+        top.print_usage(sys.stderr)
+        print(f"gcs-ptpf: error: a command is required: {', '.join(COMMANDS)} (gcs-ptpf --help)",
+              file=sys.stderr)
+        return 2
+    if argv[0] in ("-h", "--help"):
         top.print_help()
+        return 0
+    if argv[0] in ("-V", "--version"):
+        print(f"gcs-ptpf {version()}")
         return 0
     name = argv[0]
     if name not in COMMANDS:

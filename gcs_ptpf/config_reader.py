@@ -8,8 +8,9 @@ gain must not silently fall back to a default).
 
 from __future__ import annotations
 
+import difflib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -19,11 +20,23 @@ from gcs_ptpf.errors import MissionError
 
 _MISSING = object()
 
+#: how alike an unknown key and a known one must be to suggest the known one (difflib ratio)
+SIMILAR = 0.75
+
+
+def similar(word: str, candidates: Iterable[str]) -> str | None:
+    """The candidate ``word`` is most probably a typo of (case-insensitive), or ``None``."""
+    by_lower: dict[str, str] = {}
+    for c in candidates:
+        by_lower.setdefault(c.lower(), c)
+    close = difflib.get_close_matches(word.lower(), list(by_lower), n=1, cutoff=SIMILAR)
+    return by_lower[close[0]] if close else None
+
 
 class Section:
     """A view of one TOML table with a dotted path for messages."""
 
-    def __init__(self, data: Any, path: str, source: str) -> None:
+    def __init__(self, data: Any, path: str, source: str, known: Iterable[str] = ()) -> None:
         if not isinstance(data, dict):
             where = path or "top level"
             raise MissionError(f"{source}: {where}: expected a table, got {type(data).__name__}")
@@ -31,6 +44,9 @@ class Section:
         self.path = path
         self.source = source
         self._used: set[str] = set()
+        self._known: set[str] = set()  # keys asked about (read or tested): the typo targets
+        #: keys declared valid up front: never taken for a typo of a missing required key
+        self.declared = frozenset(known)
 
     def where(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
@@ -39,13 +55,19 @@ class Section:
         return MissionError(f"{self.source}: {self.where(key)}: {reason}")
 
     def has(self, key: str) -> bool:
+        self._known.add(key)
         return key in self.data
 
     def raw(self, key: str, default: Any = _MISSING) -> Any:
         self._used.add(key)
+        self._known.add(key)
         if key in self.data:
             return self.data[key]
         if default is _MISSING:
+            typo = similar(key, (k for k in self.data if k not in self._used | self.declared))
+            if typo is not None:
+                raise self.fail(typo, f"unknown field {typo!r} (did you mean {key!r}? "
+                                      f"{self.where(key)} is required)")
             raise self.fail(key, "is required")
         return default
 
@@ -138,8 +160,12 @@ class Section:
     def finish(self) -> None:
         """Refuse keys this section does not know."""
         unknown = sorted(set(self.data) - self._used)
-        if unknown:
-            raise MissionError(
-                f"{self.source}: {self.path or 'top level'}: unknown field(s) "
-                + ", ".join(repr(k) for k in unknown)
-            )
+        if not unknown:
+            return
+        absent = self._known - set(self.data)  # a typo replaces a key, so prefer the absent ones
+        items = []
+        for k in unknown:
+            guess = similar(k, absent) or similar(k, self._known - {k})
+            items.append(f"{k!r} (did you mean {guess!r}?)" if guess else repr(k))
+        label = "unknown field" if len(unknown) == 1 else "unknown field(s)"
+        raise MissionError(f"{self.source}: {self.path or 'top level'}: {label} " + ", ".join(items))

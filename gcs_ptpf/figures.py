@@ -65,6 +65,7 @@ LIMIT_STYLE: dict[str, Any] = {"color": "black", "ls": "-.", "lw": 1.2}
 RADIUS_STYLE: dict[str, Any] = {"color": "black", "ls": "-", "lw": 1.5}
 SAFETY_STYLE: dict[str, Any] = {"color": "black", "ls": "--", "lw": 1.1}
 BAND_STYLE: dict[str, Any] = {"color": "0.6", "alpha": 0.35, "lw": 0}
+CLOSEST_STYLE: dict[str, Any] = {"color": "black", "ls": ":", "lw": 2.2}
 
 #: the figure files :func:`save_all` writes, in order (ablation only when given)
 FIGURE_NAMES = (
@@ -551,7 +552,7 @@ def vehicle_separation(traj: Trajectory, *, separation: float = 1.5, vehicle_rad
     _series(ax, plan, tr.t, near)
     closest = near.min(axis=1)
     finite = np.isfinite(closest)
-    ax.plot(tr.t, np.where(finite, closest, np.nan), color="black", lw=1.6)
+    ax.plot(tr.t, np.where(finite, closest, np.nan), **CLOSEST_STYLE)
     ax.axhline(separation, **SAFETY_STYLE)
     ax.axhline(2.0 * vehicle_radius, **RADIUS_STYLE)
     ax.set_yscale("log")
@@ -572,7 +573,7 @@ def vehicle_separation(traj: Trajectory, *, separation: float = 1.5, vehicle_rad
                      f"{closest[k]:.2f} m at t = {tr.t[k]:.1f} s", fontsize=10)
     ax.grid(alpha=0.3, which="both")
     _time_axis(ax)
-    _legend(fig, [(_line({"color": "black", "lw": 1.6}), "closest pair"),
+    _legend(fig, [(_line(CLOSEST_STYLE), "closest pair"),
                   (_line(SAFETY_STYLE), f"separation {separation:g} m"),
                   (_line(RADIUS_STYLE), f"2 radius {2 * vehicle_radius:g} m (collision)")], plan)
     return fig

@@ -11,13 +11,14 @@ import argparse
 import json
 from pathlib import Path
 
+from gcs_ptpf.cli_types import system_id
 from gcs_ptpf.errors import UserError
 from gcs_ptpf.identify import KEEP_GAIN, VehicleFit, identify_response, response_toml
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", type=Path, help="telemetry log (.tlog) with acceleration setpoints")
-    parser.add_argument("--vehicle", type=int, metavar="N", help="only this system id")
+    parser.add_argument("--vehicle", type=system_id, metavar="N", help="only this system id")
     parser.add_argument("--json", type=Path, metavar="FILE", help="write the fits as JSON")
     parser.add_argument("--figure", type=Path, metavar="FILE.png",
                         help="measured vs predicted velocity per axis")

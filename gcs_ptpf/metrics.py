@@ -384,8 +384,12 @@ class SeparationAccumulator:
                        else np.ascontiguousarray(groups, dtype=np.int64))
         reach = math.inf if n * n <= BRUTE_PAIRS else max(4.0 * separation, 10.0)
         self.near = np.full(n, np.inf)
-        # [min separation, its time, airborne height, separation, collision distance, reach]
-        self.f = np.array([np.inf, np.nan, airborne_height, separation, 2.0 * radius, reach])
+        # [min separation, its time, airborne height, separation, collision distance, reach,
+        #  batch block]
+        from gcs_ptpf.core.law import group_block
+
+        self.f = np.array([np.inf, np.nan, airborne_height, separation, 2.0 * radius, reach,
+                           float(group_block(self.groups))])
         self.i = np.array([-1, -1, 0, 0], dtype=np.int64)  # [row a, row b, violations, collisions]
         self._all = np.ones(n, dtype=np.bool_)
 

@@ -187,6 +187,7 @@ class Mission:
     check: CheckSpec
     flight: FlightSpec
     source: str = "<mission>"
+    spray: Any = None  # gcs_ptpf.field.spray.SpraySpec: the field and sprayer ([spray]), or None
 
     @property
     def reference(self) -> Reference:
@@ -210,18 +211,10 @@ class Mission:
         """|e1(0)| < rho1(0) per vehicle and axis (Theorem 2 needs it), else MissionError."""
         e = self.initial_errors(spawn)
         rho0 = self.law.position_envelope.rho0
-        bad = np.argwhere(np.abs(e) >= rho0)
-        if bad.size:
-            axes = "XYZ"
-            items = [
-                f"vehicle {self.vehicles.specs[i].number} axis {axes[p]}: |e1(0)| = "
-                f"{abs(e[i, p]):.3f} m >= rho0 = {rho0[p]:.3f} m"
-                for i, p in bad
-            ]
+        summary = initial_error_summary(e, rho0, [v.number for v in self.vehicles.specs])
+        if summary:
             raise MissionError(
-                f"{self.source}: envelope.position.rho0: the guarantee needs |e(0)| < rho0; "
-                + "; ".join(items)
-            )
+                f"{self.source}: envelope.position.rho0: the guarantee needs |e(0)| < rho0; {summary}")
 
     def with_changes(self, **changes: Any) -> Mission:
         from dataclasses import replace
@@ -232,16 +225,49 @@ class Mission:
 TOP_LEVEL = frozenset({
     "mission", "reference", "vehicles", "formation", "vehicle", "topology", "filter", "envelope",
     "controller", "avoidance", "obstacles", "disturbance", "control", "simulation", "check", "flight",
+    "spray",
 })
 
 
+#: how many |e(0)| >= rho0 items an error names (the worst), before "and K more"
+SHOWN_ERRORS = 5
+
+
+def initial_error_summary(e: NDArray[np.float64], rho0: NDArray[np.float64], numbers: list[int],
+                          digits: int = 3, shown: int = SHOWN_ERRORS) -> str:
+    """The vehicle/axis pairs with |e1(0)| >= rho0, worst (largest |e1(0)| / rho0) first, at most
+    ``shown`` of them then "and K more": one readable line at any N; "" when there are none."""
+    bad = np.argwhere(np.abs(e) >= rho0)
+    if not bad.size:
+        return ""
+    ratio = np.abs(e[bad[:, 0], bad[:, 1]]) / rho0[bad[:, 1]]
+    order = np.argsort(-ratio, kind="stable")
+    items = [f"vehicle {numbers[i]} axis {'XYZ'[p]}: |e1(0)| = {abs(e[i, p]):.{digits}f} m >= "
+             f"rho0 = {rho0[p]:.{digits}f} m" for i, p in bad[order[:shown]]]
+    if len(bad) > shown:
+        items.append(f"and {len(bad) - shown} more vehicle/axis pairs")
+    return "; ".join(items)
+
+
 def load_mission(path: str | Path) -> Mission:
-    """Read and validate a mission TOML file."""
-    p = Path(path)
+    """Read and validate a mission TOML file, or a shipped mission by name (``paper_flight``:
+    gcs_ptpf/shipped.py; a file of that name in the working folder wins)."""
+    from gcs_ptpf.shipped import names, resolve_mission
+
+    p = resolve_mission(path)
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
-        raise MissionError(f"{p}: cannot read mission file: {exc.strerror or exc}") from exc
+        hint = ""
+        if isinstance(exc, FileNotFoundError) and len(p.parts) == 1:
+            hint = f" (nor a shipped mission: {', '.join(names())}; see gcs-ptpf missions)"
+        raise MissionError(f"{p}: cannot read mission file: {exc.strerror or exc}{hint}") from exc
+    except UnicodeDecodeError as exc:
+        raise MissionError(f"{p}: not a mission file: a mission is UTF-8 TOML text, this file has "
+                           f"a non-UTF-8 byte at offset {exc.start}") from exc
+    if "\x00" in text:
+        raise MissionError(f"{p}: not a mission file: a mission is UTF-8 TOML text, this file is "
+                           f"binary (NUL bytes)")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -251,7 +277,7 @@ def load_mission(path: str | Path) -> Mission:
 
 def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
     """Validate a parsed TOML document into a :class:`Mission`."""
-    top = Section(data, "", source)
+    top = Section(data, "", source, known=TOP_LEVEL)
     unknown = sorted(set(data) - TOP_LEVEL)
     if unknown:
         raise MissionError(f"{source}: unknown section(s) {', '.join(map(repr, unknown))}; "
@@ -391,6 +417,11 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
     chk.finish()
 
     flight = _flight(top.section("flight"), control_rate)
+    spray = None
+    if top.has("spray"):  # a field job: docs/field-jobs.md
+        from gcs_ptpf.field.spray import parse_spray
+
+        spray = parse_spray(top.section("spray"))
 
     top.finish()
 
@@ -421,6 +452,7 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
         check=check,
         flight=flight,
         source=source,
+        spray=spray,
     )
     mission.validate_initial_errors()
     return mission
@@ -644,9 +676,8 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
             if local_origin is not None and local_offset is not None:
                 raise s.fail("local_offset", "give local_origin or local_offset, not both")
             s.finish()
-        if sysid > 255:
-            raise MissionError(
-                f"{top.source}: vehicles.sysid_base: vehicle {num} would get system id {sysid} > 255")
+        # a system id past 255 (sysid_base + i for big swarms) is fine offline (simulate, check,
+        # tune never put it on the wire); gcs-ptpf run refuses it (live/command.py resolve_endpoints)
         specs.append(VehicleSpec(num, sysid, np.array(sp), np.array(dl), np.array(gm), endpoint,
                                  autopilot, local_origin, local_offset, own_response))
     ids = [v.sysid for v in specs]
@@ -661,15 +692,21 @@ def _topology(sec: Section, count: int) -> Graph:
     try:
         if kind == "chain":
             graph = Graph.chain(count)
-            sec.raw("pinned", None)
-            sec.raw("edges", None)
+            if sec.has("edges"):
+                raise sec.fail("edges", 'kind = "chain" builds the edges itself (2 <- 1, 3 <- 2, '
+                               '...): give edges with kind = "edges" (the default), or remove them')
+            if sec.raw("pinned", [1]) != [1]:
+                raise sec.fail("pinned", 'kind = "chain" pins vehicle 1 only (pinned = [1]): give '
+                               'other pinned vehicles with kind = "edges", or remove pinned')
         else:
             pinned = sec.raw("pinned")
             if not isinstance(pinned, list) or not all(isinstance(p, int) for p in pinned):
                 raise sec.fail("pinned", f"must be a list of vehicle numbers, got {pinned!r}")
             if kind == "complete":
                 edges = [[i, j] for i in range(1, count + 1) for j in range(1, count + 1) if i != j]
-                sec.raw("edges", None)
+                if sec.has("edges"):
+                    raise sec.fail("edges", 'kind = "complete" links every pair itself: give edges '
+                                   'with kind = "edges" (the default), or remove them')
             else:
                 edges = sec.raw("edges", [])
                 if not isinstance(edges, list):

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs_ptpf.cli_types import finite_float
 from gcs_ptpf.core.controller import ControlTerms
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.law import FormationLaw, LawOutput
@@ -272,7 +273,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", type=Path, help="telemetry log (.tlog)")
     parser.add_argument("--mission", type=Path, help="mission TOML: re-run its controller on the log")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default out/replay-<log>)")
-    parser.add_argument("--origin", type=float, nargs=3, metavar=("LAT", "LON", "ALT"),
+    parser.add_argument("--origin", type=finite_float, nargs=3, metavar=("LAT", "LON", "ALT"),
                         help="mission-frame origin for the summary's tracks (default: the log's home)")
     parser.add_argument("--no-figures", action="store_true")
 
@@ -292,7 +293,13 @@ def run(args: argparse.Namespace) -> int:
     result = replay(log, mission, _sidecar(args.log))
     from gcs_ptpf.sim.outputs import write_run_outputs
 
-    paths = write_run_outputs(out, result.metrics, result.trajectory,
+    field_paths = {}
+    if mission.spray is not None:  # a field job: coverage from the flown tracks
+        from gcs_ptpf.field.report import add_field_outputs
+
+        field_paths = add_field_outputs(mission, result.metrics, result.trajectory, out,
+                                        figures=not args.no_figures)
+    paths = field_paths | write_run_outputs(out, result.metrics, result.trajectory,
                               a_max=mission.law.controller.a_max, figures=not args.no_figures)
     c = result.comparison
     print(f"replayed {result.metrics['ticks']} ticks; compared {c['compared']} setpoints: max deviation "

@@ -39,6 +39,8 @@ class Trajectory:
     dis_saf: float = 0.0
     settling_time: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     vehicle_numbers: list[int] = field(default_factory=list)
+    #: (K, N) spray on per sample and vehicle, for a mission with a [spray] field (gcs_ptpf.field)
+    spray: NDArray[np.bool_] | None = None
 
     @property
     def count(self) -> int:
@@ -53,6 +55,7 @@ class Trajectory:
             obstacles=self.obstacles, avoid_active=self.avoid_active, delta=self.delta,
             radii=self.radii, dis_saf=self.dis_saf, settling_time=self.settling_time,
             vehicle_numbers=np.array(self.vehicle_numbers),
+            **({"spray": self.spray} if self.spray is not None else {}),
         )
         return p
 

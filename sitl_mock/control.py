@@ -91,6 +91,10 @@ class ControlBank:
         self.acc_s = np.zeros((n, 3))
         self.int_pos = np.zeros((n, 3), dtype=bool)  # axis whose position target is integrated
         self.int_vel = np.zeros((n, 3), dtype=bool)  # axis whose velocity target is integrated
+        self.int_vsh = np.zeros((n, 3), dtype=bool)  # ... from a shaped velocity target
+        self.vacc = np.full((n, 3), np.inf)  # velocity shaping: acceleration limit (xy, xy, z)
+        self.kvsh = np.zeros((n, 3))  # velocity shaping gain, 1/s
+        self.shape_vel = np.zeros(n, dtype=bool)
         self.ipos = np.zeros((n, 3))
         self.ivel = np.zeros((n, 3))
         self._init_pending = np.zeros(n, dtype=bool)
@@ -112,6 +116,12 @@ class ControlBank:
         self.jerk[r] = (p.jerk_xy, p.jerk_xy, p.jerk_z)
         self.integrate[r] = bool(p.integrate_targets)
         self.overspeed[r] = (p.overspeed_up, p.overspeed_dn)
+        vacc = np.array([p.vel_accel_xy, p.vel_accel_xy, p.vel_accel_z], dtype=float)
+        jerk = np.array([p.jerk_xy, p.jerk_xy, p.jerk_z], dtype=float)
+        ok = bool(p.integrate_targets and np.isfinite(vacc).all() and np.isfinite(jerk).all())
+        self.shape_vel[r] = ok
+        self.vacc[r] = vacc
+        self.kvsh[r] = jerk / vacc if ok else 0.0
         self._any_overspeed = bool(self.overspeed.any())
         self.d_on_error[r] = bool(p.integrate_targets)  # ArduCopter's PID differentiates the error
         self._any_ki = bool(self.ki.any())
@@ -171,6 +181,10 @@ class ControlBank:
         if self.integrate[i]:
             iv = am & ~pm & ~vm
             ip = (iv | vm) & ~pm & ~free
+            if self.shape_vel[i]:  # a velocity target is shaped into an integrated one
+                vs = vm & ~pm & ~free
+                self.int_vsh[i] = vs
+                iv = iv | vs
             sig = (tuple(pm.tolist()), tuple(vm.tolist()), tuple(am.tolist()))
             if sig != self._sig[i]:
                 self._init_pending[i] = True
@@ -196,12 +210,14 @@ class ControlBank:
         self.acc_s[i] = 0.0
         self.int_pos[i] = False
         self.int_vel[i] = False
+        self.int_vsh[i] = False
         self._sig[i] = None
 
     def _update_flags(self) -> None:
         # Cheap summaries that let command() skip whole stages (the common swarm case is
         # "every vehicle flies acceleration setpoints": no feedback at all).
         self._any_int = bool(self.int_pos.any() or self.int_vel.any())
+        self._any_vsh = bool(self.int_vsh.any())
         self._any_feedback = bool(self.pos_mask.any() or self.vel_mask.any() or self._any_int)
         self._any_pos = bool(self.pos_mask.any() or self.int_pos.any())
         self._shaping = bool(np.isfinite(self.jerk).any())
@@ -218,9 +234,23 @@ class ControlBank:
         """Demanded kinematic accelerations (N, 3) for positions P, velocities Q (ENU) and the
         measured accelerations A (for the D term), one controller tick of ``dt`` seconds
         (integrators, shaping and integrated targets advance by ``dt``; 0: the stateless law)."""
+        if self._any_int:
+            pend = self._init_pending
+            if pend.any():  # a new kind of target starts from where the vehicle is
+                self.ipos[pend] = P[pend]
+                self.ivel[pend] = Q[pend]
+                pend[:] = False
         if self._shaping and dt > 0:
             # shape_accel: the acceleration target moves at most jerk dt (xy as a vector).
-            da = self.acc - self.acc_s
+            a_in = self.acc
+            if self._any_vsh:
+                # shape_vel_accel: a velocity target is approached at most at the acceleration
+                # limit (WPNAV_ACCEL / PILOT_ACCEL_Z), gain jerk / accel.
+                dv = (self.vel - self.ivel) * self.kvsh
+                dv[:, :2] = limit_norm(dv[:, :2], self.vacc[:, 0])
+                np.clip(dv[:, 2], -self.vacc[:, 2], self.vacc[:, 2], out=dv[:, 2])
+                a_in = a_in + np.where(self.int_vsh, dv, 0.0)
+            da = a_in - self.acc_s
             da[:, :2] = limit_norm(da[:, :2], self.jerk[:, 0] * dt)
             jz = self.jerk[:, 2] * dt
             if self._any_overspeed:
@@ -243,11 +273,6 @@ class ControlBank:
             pm = self.pos_mask
             vm = self.vel_mask
             if self._any_int:
-                pend = self._init_pending
-                if pend.any():
-                    self.ipos[pend] = P[pend]
-                    self.ivel[pend] = Q[pend]
-                    pend[:] = False
                 if dt > 0:
                     self.ivel += np.where(self.int_vel, acc * dt, 0.0)
                     self.ipos += np.where(self.int_pos, np.where(self.int_vel, self.ivel, vel) * dt,

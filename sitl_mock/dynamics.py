@@ -24,16 +24,11 @@ Two kinds of response (:class:`~sitl_mock.response.ResponseProfile`):
     3. the attitude follows: the tilt vector ``s = f_xy / f_z`` (tan of the tilt, in its
        direction) tracks the delayed demand through a first-order (``tau_tilt``) or a
        second-order (``tilt_wn``, ``tilt_zeta``) response; the vertical thrust ``T`` through a
-       faster first-order one (``tau_thrust``; ``tau_thrust_down`` while it falls: propellers
-       spin down more slowly than they spin up), so the horizontal response is slower than the
-       vertical one, as measured;
+       first-order one (``tau_thrust``; on PX4 SIH faster than the tilt, as measured);
     4. ``a = (T s, T - g) - drag v + d(t)``: linear drag (PX4 SIH's own, which an acceleration
        setpoint does not compensate) and the wind disturbance;
     5. motors off (``idle`` rows: disarmed, killed, landed idle) and the spool-up after arming
-       (``spoolup`` s, PX4 COM_SPOOLUP_TIME) give zero thrust;
-    6. PX4 only (``hover_adapt`` > 0): the hover-thrust estimator (MPC_USE_HTE) adds to the
-       vertical demand the integral of what the vertical acceleration fell short of it, at
-       ``hover_adapt`` per second (so sustained vertical drag is slowly compensated).
+       (``spoolup`` s, PX4 COM_SPOOLUP_TIME) give zero thrust.
 
 Ground contact, both kinds: no motion below z = 0; a vehicle on the ground whose net vertical
 push is <= 0 rests (no motion at all).
@@ -109,6 +104,7 @@ class VehicleDynamics:
         self._any_ideal = bool(self.ideal.any())
         a_max = r("a_max")
         self.a_max = np.where(np.isnan(a_max), np.inf, a_max)
+        self._ainf = bool(np.isinf(self.a_max).all())
         lag = r("lag")
         self.lag = np.where(np.isnan(lag), 0.0, lag)
         self.n_dxy = np.maximum(0, np.round(r("dead_time_xy") / h)).astype(np.intp)
@@ -126,16 +122,9 @@ class VehicleDynamics:
         self.k_tilt = np.where(tt > 0, -np.expm1(-h / np.maximum(tt, 1e-12)), 1.0)
         tz = r("tau_thrust")
         self.k_thrust = np.where(tz > 0, -np.expm1(-h / np.maximum(tz, 1e-12)), 1.0)
-        td = r("tau_thrust_down")
-        td = np.where(np.isnan(td), tz, td)
-        self.k_thrust_dn = np.where(td > 0, -np.expm1(-h / np.maximum(td, 1e-12)), 1.0)
-        self._asym = bool((self.k_thrust_dn != self.k_thrust).any())
         self.drag = np.stack([r("drag_xy"), r("drag_xy"), r("drag_z")], axis=1)
         self._any_drag = bool(self.drag.any())
         self.spoolup = r("spoolup")
-        self.hover_adapt = r("hover_adapt")
-        self._any_hte = bool(self.hover_adapt.any())
-        self.hte = np.zeros(n)  # hover-thrust estimator's correction of the vertical demand
         self._rows = np.arange(n)
         self._zero = np.zeros((n, 3))
         self.F = np.zeros((n, 3))
@@ -193,7 +182,7 @@ class VehicleDynamics:
             self._ground(d, x0, y0)
 
     def _step_ideal(self, u: NDArray, d: NDArray, h: float) -> None:
-        uc = limit_norm(np.asarray(u, dtype=float), self.a_max if not self._all_inf() else math.inf)
+        uc = limit_norm(np.asarray(u, dtype=float), math.inf if self._ainf else self.a_max)
         P, Q, A = self.P, self.Q, self.A
         if self.lag.any():
             # Exact for u and d held over h: A relaxes to u with time constant tau (0: at once).
@@ -210,20 +199,9 @@ class VehicleDynamics:
             A[:] = uc
         self.accel[:] = A + d
 
-    def _all_inf(self) -> bool:
-        return bool(np.isinf(self.a_max).all())
-
     def _step_airframe(self, a_d: NDArray, d: NDArray, t: float, h: float,
                        idle: NDArray[np.bool_] | None) -> None:
         f = np.where(np.isfinite(a_d), a_d, 0.0)  # (N, 3) copy
-        if self._any_hte:
-            # PX4's hover-thrust estimator: whatever vertical acceleration the demand does not
-            # produce (drag, a wrong hover thrust) slowly moves its hover thrust.
-            err = f[:, 2] - self.accel[:, 2]
-            flying = self.T > 0.5 * G
-            self.hte += np.where(flying, self.hover_adapt * err * h, 0.0)
-            np.clip(self.hte, -0.5 * G, 0.5 * G, out=self.hte)
-            f[:, 2] += self.hte
         f[:, 2] += G
         # Thrust limits, then the tilt limit (vertical priority, as PX4 and ArduCopter do).
         np.clip(f[:, 2], self.thr_min, self.thr_max, out=f[:, 2])
@@ -257,10 +235,7 @@ class VehicleDynamics:
             self.S[:] = np.where(so[:, None], s2, s1)
         else:
             self.S += (s_d - self.S) * self.k_tilt[:, None]
-        if self._asym:
-            self.T += (fz - self.T) * np.where(fz >= self.T, self.k_thrust, self.k_thrust_dn)
-        else:
-            self.T += (fz - self.T) * self.k_thrust
+        self.T += (fz - self.T) * self.k_thrust
         np.maximum(self.T, 0.0, out=self.T)
         F = self.F
         F[:, 0] = self.T * self.S[:, 0]

@@ -53,6 +53,8 @@ class ResponseProfile:
     jerk_z: float = math.inf  # (PSC_JERK_Z), m/s^3
     overspeed_up: float = 0.0  # ArduCopter: beyond this climb (m/s) the vertical jerk grows ...
     overspeed_dn: float = 0.0  # ... or this descent: x 2 v / v_max (calculate_overspeed_gain)
+    vel_accel_xy: float = math.inf  # ArduCopter: a velocity target is approached at most at
+    vel_accel_z: float = math.inf  # this acceleration, m/s^2 (shape_vel_accel; inf: not shaped)
     # --- airframe (sitl_mock.dynamics) ---
     a_max: float = math.nan  # ideal: norm saturation; NaN = MockSwarm(plant=...).a_max
     lag: float = math.nan  # ideal: first-order lag; NaN = MockSwarm(plant=...).lag
@@ -66,11 +68,9 @@ class ResponseProfile:
     tilt_wn: float = 0.0  # second-order tilt response: natural frequency, rad/s (0: first order)
     tilt_zeta: float = 0.7
     tau_thrust: float = 0.0  # first-order response of the thrust magnitude (vertical)
-    tau_thrust_down: float = math.nan  # ... while the thrust falls (motors spin down); NaN: same
     drag_xy: float = 0.0  # linear drag, 1/s (not compensated by an acceleration setpoint)
     drag_z: float = 0.0
     spoolup: float = 0.0  # s after arming with zero thrust (COM_SPOOLUP_TIME)
-    hover_adapt: float = 0.0  # 1/s: hover-thrust estimator (PX4 MPC_USE_HTE) adaptation rate
 
     @property
     def ideal(self) -> bool:

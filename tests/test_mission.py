@@ -131,7 +131,7 @@ def test_renamed_section_names_the_unknown_one(paper_dict) -> None:
 )
 def test_unknown_key_in_a_section_is_named(paper_dict, section: str, key: str, expected: str) -> None:
     msg = broken(paper_dict, lambda d: d[section].__setitem__(key, 1.0))
-    assert re.match(rf"^{SRC}: {expected}: unknown field\(s\) '{key}'$", msg), msg
+    assert re.match(rf"^{SRC}: {expected}: unknown field '{key}'( \(did you mean '\w+'\?\))?$", msg), msg
 
 
 @pytest.mark.parametrize(
@@ -248,8 +248,9 @@ def test_initial_error_outside_rho0_names_vehicle_and_axis(paper_dict) -> None:
 def test_initial_error_on_z_for_every_vehicle(paper_dict) -> None:
     # paper spawn is on the ground (z = 0), P_d z = 3: rho0_Z = 2.5 is too small for all six
     msg = broken(paper_dict, lambda d: d["envelope"]["position"].__setitem__("rho0", [25.0, 6.0, 2.5]))
-    for i in range(1, 7):
+    for i in range(1, 6):  # the worst five are named, then the count of the others
         assert f"vehicle {i} axis Z: |e1(0)| = 3.000 m >= rho0 = 2.500 m" in msg
+    assert msg.endswith("; and 1 more vehicle/axis pairs"), msg
 
 
 @pytest.mark.parametrize(

@@ -113,14 +113,14 @@ def avoidance_constants(params: AvoidanceParams) -> NDArray[np.float64]:
 
 def vehicle_constants(params: AvoidanceParams | None) -> NDArray[np.float64]:
     """The vehicle-avoidance constant vector ``vc`` of :mod:`gcs_ptpf.core.separation`
-    ([on, separation, margin, horizon, a_brake, min_clearance, eps, cap, lateral, loops]); off
-    when ``params`` is None or ``params.vehicles`` is false; ``loops`` (0 here) is set by a
-    caller that runs the compiled twin."""
+    ([on, separation, margin, horizon, a_brake, min_clearance, eps, cap, lateral, loops, block]);
+    off when ``params`` is None or ``params.vehicles`` is false; ``loops`` and ``block`` (0 here)
+    are set by the caller (compiled twin; rows = all vehicles in batch blocks)."""
     if params is None:
-        return np.array([0.0, 1.5, 1.0, 0.0, 10.0, 0.1, 1e-6, 10.0, 0.0, 0.0])
+        return np.array([0.0, 1.5, 1.0, 0.0, 10.0, 0.1, 1e-6, 10.0, 0.0, 0.0, 0.0])
     return np.array([1.0 if params.vehicles else 0.0, params.separation, params.vehicle_margin,
                      params.horizon, params.a_brake, params.min_clearance, params.rel_speed_eps,
-                     params.vehicle_cap, params.vehicle_lateral, 0.0])
+                     params.vehicle_cap, params.vehicle_lateral, 0.0, 0.0])
 
 
 @kernel

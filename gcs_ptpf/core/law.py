@@ -236,10 +236,27 @@ class LawArrays:
         self.vc = vehicle_constants(av)  # array form (numpy)
         self.vc_loops = self.vc.copy()
         self.vc_loops[9] = 1.0  # element loops (the compiled twin)
+        self.vc_all = self.vc.copy()  # rows = every vehicle: batch blocks, when the groups are
+        self.vc_all[10] = float(group_block(self.groups))
 
-    def vc_for(self, n: int) -> NDArray[np.float64]:
-        """The vehicle constants for a kernel :func:`choose`-n for ``n`` vehicles."""
-        return self.vc_loops if compiled(n) else self.vc
+    def vc_for(self, n: int, all_rows: bool = False) -> NDArray[np.float64]:
+        """The vehicle constants for a kernel :func:`choose`-n for ``n`` vehicles (``all_rows``:
+        the rows are every vehicle, as in :meth:`FormationLaw.step`)."""
+        if compiled(n):
+            return self.vc_loops
+        return self.vc_all if all_rows else self.vc
+
+
+def group_block(groups: NDArray[np.int64]) -> int:
+    """``b`` when the groups are two or more consecutive blocks of ``1 < b <= 64`` vehicles (the
+    Monte Carlo batch: group = index // b), else 0 (then the pairs are searched)."""
+    n = groups.shape[0]
+    if n == 0 or groups[0] != 0 or groups[-1] == 0:
+        return 0
+    b = int(np.searchsorted(groups, 1))
+    if not 1 < b <= 64 or n % b or not np.array_equal(groups, np.arange(n) // b):
+        return 0
+    return b
 
 
 class FormationLaw:
@@ -320,7 +337,7 @@ class FormationLaw:
         u, norm, sat, nonf, active = choose(law_kernel, n)(
             F, a.idx, a.w, a.D, a.b, ref, a.Fb, a.fc, hf, P, Q, a.delta, a.gamma, rho1, rho2,
             a.K1, a.K2, a.v_max, a.feedforward, a.a_max, a.avoid_form, a.K3, a.ac,
-            P_ob, Q_ob, radius, a.a_printed, terms, u_av, a.ids, a.groups, a.vc_for(n),
+            P_ob, Q_ob, radius, a.a_printed, terms, u_av, a.ids, a.groups, a.vc_for(n, True),
         )
         if ref.shape[0]:
             self.t_filter = t

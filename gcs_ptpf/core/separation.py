@@ -53,16 +53,35 @@ VC_FIELDS = ("on", "separation", "margin", "horizon", "a_brake", "min_clearance"
 
 
 @kernel
+def block_pairs(k: int, blk: int) -> tuple[NDArray, NDArray]:
+    """Every ordered pair (i, j != i) within consecutive blocks of ``blk`` rows, rows ascending
+    (``blk - 1`` per row): the Monte Carlo batch's copies, no search needed."""
+    c = blk - 1
+    ii = np.repeat(np.arange(k), c)
+    base = (ii // blk) * blk
+    r = np.arange(k * c) % c
+    jj = base + r + np.where(r >= ii - base, 1, 0)
+    return ii, jj
+
+
+@kernel
 def candidate_pairs(
     P: NDArray, ids: NDArray, grp: NDArray, Pn: NDArray, idn: NDArray, grpn: NDArray,
-    reach: NDArray,
+    reach: NDArray, blk: int,
 ) -> tuple[NDArray, NDArray, NDArray]:
     """Pairs (row i of P, other j of Pn) of the same group, different ids and centre distance
     ``<= reach[i]`` (per row): ``(i, j, d)``, rows ascending. Non-finite positions pair with
-    nothing."""
+    nothing. ``blk > 1``: the rows are the others and the groups are consecutive blocks of
+    ``blk`` (the caller vouches), so the pairs are :func:`block_pairs`."""
     k, m = P.shape[0], Pn.shape[0]
     if k == 0 or m == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0)
+    if blk > 1 and k == m and k % blk == 0:
+        bi, bj = block_pairs(k, blk)
+        rel = P[bi] - P[bj]
+        dd = np.sqrt((rel * rel).sum(axis=1))
+        sel = np.nonzero((dd <= reach[bi]) & np.isfinite(dd))[0]
+        return bi[sel], bj[sel], dd[sel]
     rmax = reach.max()
     if k * m <= BRUTE_PAIRS or not np.isfinite(rmax):
         rel = P.reshape(k, 1, 3) - Pn.reshape(1, m, 3)
@@ -128,7 +147,7 @@ def vehicle_repulsion_kernel(
     # a push needs d <= separation + margin + dis_brake, and dis_brake <= |Q_i - Q_j|^2 / 2a
     vr = np.sqrt(sq) + np.sqrt(sqn.max())
     reach = sep + margin + vr * vr / (2.0 * a_brake)
-    ii, jj, _d = candidate_pairs(P, ids, grp, Pn, idn, grpn, reach)
+    ii, jj, _d = candidate_pairs(P, ids, grp, Pn, idn, grpn, reach, int(vc[10]))
     if ii.size == 0:
         return u, count
     c = np.array([margin, vc[3], a_brake, vc[5], vc[6], 0.05])
@@ -170,9 +189,24 @@ def vehicle_repulsion_kernel(
     x = np.maximum(clearance, vc[5])
     mag = np.where(on, 1.0 / x - 1.0 / margin, 0.0)
     push = grad * mag.reshape(-1, 1) * K3
-    for j in np.nonzero(on)[0]:
-        u[ii[j]] += push[j]
-        count[ii[j]] += 1
+    # per-row sums of the active pairs (rows ascending): segment sums of running sums, no loop
+    sel = np.nonzero(on)[0]
+    rows = ii[sel]
+    pv = push[sel]
+    last = np.ones(sel.size, dtype=np.bool_)
+    last[:-1] = rows[1:] != rows[:-1]
+    ends = np.nonzero(last)[0]
+    who = rows[ends]
+    n_before = np.zeros(ends.size, dtype=np.int64)
+    n_before[1:] = ends[:-1] + 1
+    count[who] = ends + 1 - n_before
+    for a in range(3):
+        cs = np.cumsum(pv[:, a])
+        seg = cs[ends].copy()
+        seg[1:] -= cs[ends[:-1]]
+        col = np.zeros(k)
+        col[who] = seg
+        u[:, a] = col
     return clamp_rows(u, vc[7]), count
 
 
@@ -323,9 +357,10 @@ def separation_kernel(
     """Fold one sample's vehicle-vehicle distances into the running separation metrics, in place.
 
     ``sep_f`` = [min separation, its time, airborne height, separation, collision distance,
-    reach]; ``sep_i`` = [vehicle row a, row b of the minimum, separation violations, vehicle
-    collisions]; ``near`` (N,) each vehicle's running nearest-neighbour distance. Only pairs of
-    judged vehicles that are both at or above the airborne height count (docs/separation.md).
+    reach, block size (batch copies; 0: none)]; ``sep_i`` = [vehicle row a, row b of the
+    minimum, separation violations, vehicle collisions]; ``near`` (N,) each vehicle's running
+    nearest-neighbour distance. Only pairs of judged vehicles that are both at or above the
+    airborne height count (docs/separation.md).
     Counts are per pair (unordered) and sample. ``reach`` bounds the pairs looked at (inf:
     all); a minimum above it is not seen (it stays at its initial inf).
     """
@@ -334,24 +369,37 @@ def separation_kernel(
         return
     ok = judged & (P[:, 2] >= sep_f[2])
     ids = np.arange(n)
-    g = np.where(ok, grp, -1 - ids)  # a vehicle not judged is alone in its own group
-    ii, jj, d = candidate_pairs(P, ids, g, P, ids, g, np.full(n, sep_f[5]))
+    blk = int(sep_f[6])
+    if blk > 1:  # batch copies: a vehicle not judged has no position
+        Pj = P.copy()
+        for i in range(n):
+            if not ok[i]:
+                Pj[i, 0] = np.nan
+        ii, jj, d = candidate_pairs(Pj, ids, grp, Pj, ids, grp, np.full(n, sep_f[5]), blk)
+    else:
+        g = np.where(ok, grp, -1 - ids)  # a vehicle not judged is alone in its own group
+        ii, jj, d = candidate_pairs(P, ids, g, P, ids, g, np.full(n, sep_f[5]), 0)
     if ii.size == 0:
         return
-    for q in range(ii.size):
-        i, j, dq = ii[q], jj[q], d[q]
-        if dq < near[i]:
-            near[i] = dq
-        if i < j:
-            if dq < sep_f[0]:
-                sep_f[0] = dq
-                sep_f[1] = t
-                sep_i[0] = i
-                sep_i[1] = j
-            if dq < sep_f[3]:
-                sep_i[2] += 1
-            if dq < sep_f[4]:
-                sep_i[3] += 1
+    # each vehicle's nearest: the first of its pairs sorted by (row, distance)
+    o = np.argsort(ii + d / (d.max() + 1.0))
+    rs = ii[o]
+    first = np.ones(rs.size, dtype=np.bool_)
+    first[1:] = rs[1:] != rs[:-1]
+    who = rs[first]
+    near[who] = np.minimum(near[who], d[o][first])
+    up = np.nonzero(ii < jj)[0]
+    if up.size == 0:
+        return
+    du = d[up]
+    q = int(np.argmin(du))
+    if du[q] < sep_f[0]:
+        sep_f[0] = du[q]
+        sep_f[1] = t
+        sep_i[0] = ii[up[q]]
+        sep_i[1] = jj[up[q]]
+    sep_i[2] += int((du < sep_f[3]).sum())
+    sep_i[3] += int((du < sep_f[4]).sum())
 
 
 @kernel
@@ -361,7 +409,7 @@ def nearest_neighbour(P: NDArray, grp: NDArray, reach: float) -> NDArray:
     n = P.shape[0]
     ids = np.arange(n)
     out = np.full(n, np.inf)
-    ii, _jj, d = candidate_pairs(P, ids, grp, P, ids, grp, np.full(n, reach))
+    ii, _jj, d = candidate_pairs(P, ids, grp, P, ids, grp, np.full(n, reach), 0)
     for q in range(ii.size):
         if d[q] < out[ii[q]]:
             out[ii[q]] = d[q]

@@ -8,16 +8,32 @@ numba it returns at once.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 
 from gcs_ptpf.core.jit import ENABLED
 
+#: the kernel groups warm_up compiles, in order (what `python -m gcs_ptpf.core.warmup` prints)
+GROUPS = (
+    "simulator (filters, controller, avoidance, plant), with and without avoidance",
+    "formation law step and the per-agent law",
+    "metrics accumulator",
+    "double-integrator plant (on the ground and airborne)",
+    "response plant and the live loop's setpoint shaper",
+)
 
-def warm_up() -> float:
-    """Run every compiled path once; returns the seconds it took."""
+
+def warm_up(progress: Callable[[int, str], None] | None = None) -> float:
+    """Run every compiled path once; returns the seconds it took. ``progress(k, group)`` is
+    called before group ``k`` (0-based, of :data:`GROUPS`) starts compiling."""
     if not ENABLED:
         return 0.0
+
+    def group(k: int) -> None:
+        if progress is not None:
+            progress(k, GROUPS[k])
+
     from gcs_ptpf.core.law import AgentLaw, FormationLaw, ObstacleField
     from gcs_ptpf.core.reference import LineReference
     from gcs_ptpf.disturbance import PaperDisturbance
@@ -29,8 +45,10 @@ def warm_up() -> float:
 
     t0 = time.perf_counter()
     mission = small_mission()
+    group(0)
     for avoidance in (True, False):
         simulate(mission, duration=0.1, record=True, avoidance=avoidance)
+    group(1)
     cfg = law_config_for(mission)
     n = cfg.count
     law = FormationLaw(cfg)
@@ -43,14 +61,17 @@ def warm_up() -> float:
     agent = AgentLaw(cfg, 0)
     agent.start(0.0)
     agent.step(0.02, P[0], Q[0], {}, obs.at(0.02))
+    group(2)
     acc = MetricsAccumulator(cfg.delta, cfg.gamma, np.ones(3), np.ones(3), np.array([0.3]))
     acc.update(0.0, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, np.zeros(3), out.u,
                obs.at(0.0).position, out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+    group(3)
     for ground in (True, False):
         plant = Plant(P, None, PlantParams(a_max=10.0, lag=0.05, ground=ground), PaperDisturbance(n))
         plant.step(np.zeros((n, 3)), 0.0, 0.001)
         plant.hold(np.zeros((n, 3)), 0.0, 0.001, 20)
     # the response plant and the setpoint modes (live loop's shaper), each compiled path once
+    group(4)
     from dataclasses import replace as _replace
 
     from gcs_ptpf.live.setpoint import SetpointShaper
@@ -70,5 +91,25 @@ def warm_up() -> float:
     return time.perf_counter() - t0
 
 
+def _main() -> None:
+    if not ENABLED:
+        print("numba is not installed or GCS_PTPF_JIT=0: nothing to compile (numpy kernels)")
+        return
+    print("compiling the numba kernels once (cached on disk; the first time takes 1-3 minutes, "
+          "later runs load them in seconds) ...", flush=True)
+    t0 = time.perf_counter()
+    last = [t0]
+
+    def progress(k: int, name: str) -> None:
+        now = time.perf_counter()
+        done = f" (previous group {now - last[0]:.0f} s)" if k else ""
+        last[0] = now
+        print(f"  [{k + 1}/{len(GROUPS)}] {name}{done}", flush=True)
+
+    total = warm_up(progress)
+    print(f"  done: compiled the kernels in {total:.1f} s (last group "
+          f"{time.perf_counter() - last[0]:.0f} s)", flush=True)
+
+
 if __name__ == "__main__":
-    print(f"compiled the kernels in {warm_up():.1f} s")
+    _main()

@@ -365,6 +365,10 @@ def formation_spacing(mission: Mission) -> Finding:
     held = ("the envelopes guarantee it once settled" if worst >= sep else
             f"once settled the envelopes allow {max(worst, 0.0):.2f} m; the simulated flight "
             "decides")
+    av = mission.law.avoidance
+    if av is not None and av.vehicles and g <= sep + av.vehicle_margin:
+        held += (f"; slots within separation + avoidance.vehicle_margin = "
+                 f"{sep + av.vehicle_margin:g} m: the vehicle push can act on the settled formation")
     return Finding(
         "formation spacing", g >= sep,
         f"closest slots: vehicles {nums[min(i, j)]} and {nums[max(i, j)]}, {g:.2f} m apart "

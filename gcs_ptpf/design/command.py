@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from gcs_ptpf.cli_types import nonnegative_float, nonnegative_int, positive_float, positive_or_inf
 from gcs_ptpf.design.check import check_mission, format_report, platform_for
 from gcs_ptpf.mission import load_mission
 from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments
@@ -14,11 +15,15 @@ from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_argume
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", help="mission TOML file")
-    parser.add_argument("--rate", type=float, help="control rate to check at [Hz] (default: [check].rate)")
-    parser.add_argument("--a-max", type=float, help="acceleration limit [m/s^2] (default: [check].a_max)")
-    parser.add_argument("--lag", type=float, help="actuator lag time constant [s] (default: [check].lag)")
+    parser.add_argument("--rate", type=positive_float,
+                        help="control rate to check at [Hz] (default: [check].rate)")
+    parser.add_argument("--a-max", type=positive_or_inf,
+                        help="acceleration limit [m/s^2] (default: [check].a_max)")
+    parser.add_argument("--lag", type=nonnegative_float,
+                        help="actuator lag time constant [s] (default: [check].lag)")
     add_vehicle_arguments(parser)
-    parser.add_argument("--delay", type=int, help="transport delay in control samples (default: [check])")
+    parser.add_argument("--delay", type=nonnegative_int,
+                        help="transport delay in control samples (default: [check])")
     parser.add_argument("--no-sim", action="store_true", help="skip the closed-loop simulation")
     parser.add_argument("--json", type=Path, help="also write the report as JSON here")
     parser.add_argument("--figure", type=Path,

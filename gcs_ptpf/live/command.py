@@ -11,9 +11,11 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from gcs_ptpf.cli_types import positive_float
 from gcs_ptpf.errors import StartupError
 from gcs_ptpf.live.runner import LiveRunner, RunOptions, RunResult, write_sidecar
 from gcs_ptpf.live.status import StatusView
+from gcs_ptpf.mavlink.endpoints import check_endpoint, endpoint_problem
 from gcs_ptpf.mavlink.link import VehicleLink
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.tlog.writer import TlogWriter
@@ -27,14 +29,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override vehicle N's pymavlink connection string (repeatable)")
     parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default=None,
                         help="override the autopilot of every vehicle (default: detect)")
-    parser.add_argument("--speedup", type=float, default=1.0,
+    parser.add_argument("--speedup", type=positive_float, default=1.0,
                         help="the vehicles' clock runs this much faster than real time (SITL)")
     parser.add_argument("--clock", choices=("wall", "vehicle"), default=None,
                         help="mission time source (default: vehicle when --speedup != 1)")
     parser.add_argument("--widen-rho0", action="store_true",
                         help="widen rho0 to cover the initial errors instead of refusing to start")
     parser.add_argument("--land", action="store_true", help="land every vehicle at the end")
-    parser.add_argument("--duration", type=float, help="fly at most this long [mission s]")
+    parser.add_argument("--duration", type=positive_float, help="fly at most this long [mission s]")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--status", choices=("auto", "rich", "line", "none"), default="auto")
     parser.add_argument("--force", action="store_true",
@@ -57,10 +59,11 @@ def open_links(mission: Mission, recorder: Any, endpoints: dict[int, str] | None
     endpoints = endpoints or {}
     links = []
     try:
+        conns = resolve_endpoints(mission, endpoints)  # every string checked before any is opened
         key = (load_signing_key(signing_key, "--signing-key") if signing_key
                else mission_signing_key(mission.flight.signing_key, mission.source))
         for i, spec in enumerate(mission.vehicles.specs):
-            ep = endpoints.get(spec.number) or mission.flight.endpoint_for(i, spec.endpoint)
+            ep = conns[i]
             ap = autopilot if autopilot not in (None, "auto") else (
                 spec.autopilot if spec.autopilot != "auto" else None)
             links.append(VehicleLink(i, ep, spec.sysid, mission.flight.gcs_system_id, ap, recorder,
@@ -70,6 +73,51 @@ def open_links(mission: Mission, recorder: Any, endpoints: dict[int, str] | None
             link.close()
         raise StartupError(str(exc)) from exc
     return links
+
+
+def parse_endpoint_flags(items: list[str], mission: Mission) -> dict[int, str]:
+    """``--endpoint N=CONN`` items -> {N: CONN}; one-line :class:`StartupError` on a bad item."""
+    numbers = [spec.number for spec in mission.vehicles.specs]
+    endpoints: dict[int, str] = {}
+    for item in items:
+        num, _, conn = item.partition("=")
+        if not num.strip().isdigit() or not conn:
+            raise StartupError(f"--endpoint {item!r}: expected N=CONNECTION, e.g. 1=udpin:0.0.0.0:14540")
+        n = int(num)
+        if n not in numbers:
+            raise StartupError(f"--endpoint {item!r}: the mission has {len(numbers)} vehicles "
+                               f"(numbers {_ranges(numbers)}); there is no vehicle {n}")
+        problem = endpoint_problem(conn)
+        if problem is not None:
+            raise StartupError(f"--endpoint {item!r}: {problem}")
+        endpoints[n] = conn
+    return endpoints
+
+
+def _ranges(numbers: list[int]) -> str:
+    ns = sorted(numbers)
+    if ns and ns == list(range(ns[0], ns[-1] + 1)):
+        return f"{ns[0]}..{ns[-1]}" if len(ns) > 1 else str(ns[0])
+    return ", ".join(map(str, ns))
+
+
+def resolve_endpoints(mission: Mission, endpoints: dict[int, str]) -> list[str]:
+    """Each vehicle's connection string, all validated (and system ids checked) before any link
+    opens; raises :class:`ValueError` naming the flag or field."""
+    conns = []
+    for i, spec in enumerate(mission.vehicles.specs):
+        if not 1 <= spec.sysid <= 255:
+            raise ValueError(f"vehicle {spec.number}: system id {spec.sysid} is outside MAVLink's "
+                             f"1..255 (vehicles.sysid_base + index): a live flight needs distinct "
+                             f"8-bit system ids; use [[vehicle]] sysid or fly at most 255 vehicles")
+        if spec.number in endpoints:
+            ep, where = endpoints[spec.number], f"--endpoint {spec.number}="
+        else:
+            ep = mission.flight.endpoint_for(i, spec.endpoint)
+            where = f"{mission.source}: vehicle {spec.number} endpoint"
+        check_endpoint(ep, where)
+        conns.append(ep)
+    return conns
 
 
 @contextlib.contextmanager
@@ -145,14 +193,13 @@ def write_outputs(out: Path, result: RunResult, runner: LiveRunner, figures: boo
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     mission = apply_vehicle_arguments(load_mission(args.mission), args)
+    endpoints = parse_endpoint_flags(args.endpoint, mission)
+    try:
+        resolve_endpoints(mission, endpoints)  # refuse a bad connection string before the check
+    except ValueError as exc:
+        raise StartupError(str(exc)) from exc
     events = preflight(mission, args.force)
     out = args.out or Path("out") / f"run-{mission.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    endpoints = {}
-    for item in args.endpoint:
-        num, _, conn = item.partition("=")
-        if not num.isdigit() or not conn:
-            raise StartupError(f"--endpoint {item!r}: expected N=CONNECTION, e.g. 1=udpin:0.0.0.0:14540")
-        endpoints[int(num)] = conn
     clock = args.clock or ("vehicle" if args.speedup != 1.0 else "wall")
     tlog = out / "run.tlog"
     with recording(tlog) as writer:

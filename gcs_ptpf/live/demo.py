@@ -13,24 +13,27 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from gcs_ptpf.cli_types import positive_float
 from gcs_ptpf.live.command import fly, open_links, preflight, recording, write_outputs
 from gcs_ptpf.live.runner import RunOptions, RunResult
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.response import profile
+from gcs_ptpf.shipped import missions_dir
 from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments, with_response
 
-#: mission_configs/ next to the package (an editable install or a source checkout)
-MISSIONS = Path(__file__).resolve().parents[2] / "mission_configs"
+#: the shipped missions (mission_configs/ in a checkout, gcs_ptpf/missions in a wheel)
+MISSIONS = missions_dir()
 DEFAULT_SPEEDUP = 2.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--mission", type=Path, default=MISSIONS / "paper_flight.toml")
+    parser.add_argument("--mission", type=Path, default=MISSIONS / "paper_flight.toml",
+                        help="mission file or shipped mission name (default paper_flight)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"))
-    parser.add_argument("--speedup", type=float, default=DEFAULT_SPEEDUP,
+    parser.add_argument("--speedup", type=positive_float, default=DEFAULT_SPEEDUP,
                         help=f"simulated time per wall second (default {DEFAULT_SPEEDUP:g})")
     parser.add_argument("--realtime", action="store_true", help="fly at 1x")
-    parser.add_argument("--duration", type=float, help="fly at most this long [mission s]")
+    parser.add_argument("--duration", type=positive_float, help="fly at most this long [mission s]")
     parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default=None,
                         help="mock autopilot for every vehicle (default: the mission's, PX4)")
     parser.add_argument("--no-figures", action="store_true")

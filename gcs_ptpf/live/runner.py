@@ -55,7 +55,7 @@ from gcs_ptpf.live.setpoint import SetpointShaper
 from gcs_ptpf.mavlink.autopilot import MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION, MSG_LOCAL_POSITION_NED
 from gcs_ptpf.mavlink.link import LocalState, VehicleLink
 from gcs_ptpf.metrics import MetricsAccumulator, separation_settings
-from gcs_ptpf.mission import Mission
+from gcs_ptpf.mission import Mission, initial_error_summary
 from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
 
 log = logging.getLogger("gcs_ptpf.live")
@@ -412,8 +412,7 @@ class LiveRunner:
         if not bad.size:
             return
         if not (self.opt.widen_rho0 or m.flight.widen_rho0):
-            items = "; ".join(f"vehicle {i + 1} axis {'XYZ'[p]}: |e1(0)| = {abs(e[i, p]):.2f} m >= "
-                              f"rho0 = {rho0[p]:.2f} m" for i, p in bad)
+            items = initial_error_summary(e, rho0, [v.number for v in m.vehicles.specs], digits=2)
             raise StartupError("initial formation errors exceed the envelope (the guarantee needs "
                                f"|e(0)| < rho0): {items}; move the vehicles or run with --widen-rho0")
         widened = np.maximum(rho0, np.abs(e).max(axis=0) * 1.1 + 0.1)

@@ -22,6 +22,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from gcs_ptpf.cli_types import nonnegative_int, positive_float, positive_int
 from gcs_ptpf.errors import UserError
 from gcs_ptpf.metrics import write_metrics
 from gcs_ptpf.mission import Mission, load_mission
@@ -46,29 +47,6 @@ VERDICT_TEXT = {
 ProgressFactory = Callable[[str, float], Callable[[float, float], None] | None]
 
 
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (x > 0 and math.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return x
-
-
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            x = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-        if x < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {x}")
-        return x
-
-    return parse
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``simulate`` options (called by :mod:`gcs_ptpf.cli`)."""
     parser.add_argument("mission", metavar="MISSION", type=Path, help="mission TOML file")
@@ -79,12 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ablation", action="store_true",
                         help="also run with constant envelopes rho = rho0 (paper Fig. 8): "
                              "metrics_ablation.json and ablation_errors.png")
-    parser.add_argument("--duration", metavar="S", type=_positive_float, default=None,
+    parser.add_argument("--duration", metavar="S", type=positive_float, default=None,
                         help="simulated seconds (default: the mission's duration)")
-    parser.add_argument("--seeds", metavar="K", type=_int_at_least(1), default=None,
+    parser.add_argument("--seeds", metavar="K", type=positive_int, default=None,
                         help="Monte Carlo: K random starts from the mission's spawn box; "
                              "writes montecarlo.json only")
-    parser.add_argument("--seed-base", metavar="B", type=_int_at_least(0), default=0,
+    parser.add_argument("--seed-base", metavar="B", type=nonnegative_int, default=0,
                         help="first seed of --seeds (default 0)")
     parser.add_argument("--no-figures", action="store_true", help="do not render PNG figures")
     parser.add_argument("--quiet", action="store_true",
@@ -175,6 +153,12 @@ def _run_single(mission: Mission, args: argparse.Namespace, out: Path, avoidance
             abl = simulate(mission, avoidance=avoidance, duration=args.duration, ablation=True,
                            progress=track(f"{mission.name} ρ = ρ0", duration))
     with _status(console, live, f"writing {out}"):
+        field_paths = {}
+        if mission.spray is not None:  # a field job: coverage from the flown tracks
+            from gcs_ptpf.field.report import add_field_outputs
+
+            field_paths = add_field_outputs(mission, res.metrics, res.trajectory, out,
+                                            figures=not args.no_figures)
         paths = write_run_outputs(out, res.metrics, res.trajectory, a_max=_a_max(mission),
                                   ablation=abl.trajectory if abl is not None else None,
                                   figures=not args.no_figures)
@@ -192,6 +176,12 @@ def _run_single(mission: Mission, args: argparse.Namespace, out: Path, avoidance
                   f"{res.metrics['collisions']} samples, peak |u| {_f(res.metrics['peak_accel'])} m/s², "
                   f"avoidance episodes {len(res.metrics.get('avoidance_intervals', []))}")
     console.print(_separation_line(res.metrics))
+    if "coverage" in res.metrics:
+        m = res.metrics
+        console.print(f"spray: coverage {100 * m['coverage']:.2f} %, overlap {100 * m['overlap']:.2f}"
+                      f" %, off-field {m['off_field_m2']:.1f} m², largest gap "
+                      f"{m['largest_gap_m2']:.2f} m²")
+        paths.update(field_paths)
     if abl is not None:
         console.print(_ablation_line(res.metrics, abl.metrics))
     _print_verdict(console, verdict)

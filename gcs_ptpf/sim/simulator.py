@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.filters import substep_count
-from gcs_ptpf.core.jit import backend, choose
+from gcs_ptpf.core.jit import ENABLED, backend, choose, fast
 from gcs_ptpf.core.law import FormationLaw, LawConfig
 from gcs_ptpf.core.setpoint import predictor_length, predictor_weights
 from gcs_ptpf.disturbance import PaperDisturbance
@@ -123,8 +123,8 @@ def _run(
         track_intervals=track_intervals, vehicle_numbers=numbers,
         **separation_settings(mission), groups=la.groups,
     )
-    vsep = (la.ids, la.groups, la.vc_for(n), np.ones(n, dtype=np.bool_), acc.sep.near, acc.sep.f,
-            acc.sep.i)
+    vsep = (la.ids, la.groups, la.vc_for(n, True), np.ones(n, dtype=np.bool_), acc.sep.near,
+            acc.sep.f, acc.sep.i)
     every = max(1, round(mission.control_rate / record_rate)) if record else 0
     n_rec = (steps - 1) // every + 1 if record else 0
     rec = (np.zeros(n_rec), np.zeros((n_rec, 8, n, 3)), np.zeros((n_rec, 3, 3)),
@@ -148,6 +148,10 @@ def _run(
     hist_on = track_intervals and m > 0
     # Chunks bound the memory of the time tables (the disturbance table dominates).
     resp, resp_c = response_arrays(mission, P0, hc, hp, acc, float(settle_T.max()), cfg.controller.a_max)
+    # A response plant steps every physics step with a dozen small arrays per step: compiled at
+    # any size (6000 vehicles: 2.5x faster than numpy here), the closed-form plant as chosen by N.
+    compiled_plant = ENABLED and resp_c[0] > 0.5
+    ticks_kernel = fast(run_ticks) if compiled_plant else choose(run_ticks, n)
     acc.dt = hc
     chunk = max(1, min(steps, 2_000_000 // max(1, nsub * n * 3), 4096))
     wall0 = time.perf_counter()
@@ -168,7 +172,7 @@ def _run(
         accs = (acc.max_xi1, acc.max_xi2, acc.violations1, acc.violations2, acc.final_error,
                 acc.min_distance, acc.collisions, acc.peak_accel, acc.saturated, acc.nonfinite,
                 acc.active_samples, hist, acc.raw_peak)
-        choose(run_ticks, n)(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
+        ticks_kernel(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
                   law_arrays, law_c, tables, accs, rec, resp, resp_c, vsep)
         if hist_on:
             acc.fold_activity(ts, hist)
@@ -191,7 +195,7 @@ def _run(
     metrics["control_rate"] = mission.control_rate
     metrics["physics_rate"] = mission.physics_rate
     metrics["delay_steps"] = delay
-    metrics["backend"] = backend(n)
+    metrics["backend"] = backend() if compiled_plant else backend(n)
     metrics["wall_seconds"] = wall
     metrics["realtime_factor"] = (T / wall) if wall > 0 else None
     return SimulationResult(metrics, traj, wall, T)

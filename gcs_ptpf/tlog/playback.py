@@ -24,6 +24,7 @@ from types import TracebackType
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs_ptpf.cli_types import nonnegative_float, port, positive_float, system_id_list
 from gcs_ptpf.errors import UserError
 from gcs_ptpf.tlog.reader import TelemetryLog, read_tlog
 
@@ -234,39 +235,30 @@ class Playback:
 # --- command line -------------------------------------------------------------------------
 
 
-def _int_list(text: str) -> list[int]:
-    try:
-        return [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, got {text!r}"
-        ) from None
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", type=Path, help="the .tlog to play back")
-    parser.add_argument("--speed", type=float, default=1.0, help="times real time (default 1)")
+    parser.add_argument("--speed", type=positive_float, default=1.0, help="times real time (default 1)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind and send to")
     parser.add_argument(
         "--base-listen-port",
-        type=int,
+        type=port,
         default=DEFAULT_BASE_LISTEN_PORT,
         help="vehicle k sends from this port + k (default 14580)",
     )
     parser.add_argument(
         "--base-send-port",
-        type=int,
+        type=port,
         default=DEFAULT_BASE_SEND_PORT,
         help="vehicle k sends to this port + k (default 14540)",
     )
     parser.add_argument(
         "--systems",
-        type=_int_list,
+        type=system_id_list,
         default=None,
         help="comma-separated sysids to serve, in endpoint order (default: all vehicles)",
     )
-    parser.add_argument("--start", type=float, default=None, help="skip the first S seconds")
-    parser.add_argument("--end", type=float, default=None, help="stop at S seconds into the log")
+    parser.add_argument("--start", type=nonnegative_float, default=None, help="skip the first S seconds")
+    parser.add_argument("--end", type=positive_float, default=None, help="stop at S seconds into the log")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -30,10 +30,10 @@ AV = AvoidanceParams(K3=np.full(3, 15.0))
 VC = vehicle_constants(AV)
 
 
-def pairs(P: np.ndarray, grp: np.ndarray, reach: float) -> set[tuple[int, int]]:
+def pairs(P: np.ndarray, grp: np.ndarray, reach: float, blk: int = 0) -> set[tuple[int, int]]:
     ids = np.arange(P.shape[0])
     ii, jj, d = jit.choose(candidate_pairs, P.shape[0])(P, ids, grp, P, ids, grp,
-                                                        np.full(P.shape[0], reach))
+                                                        np.full(P.shape[0], reach), blk)
     rel = P[ii] - P[jj]
     np.testing.assert_allclose(d, np.sqrt((rel * rel).sum(axis=1)))
     assert np.all(np.diff(ii) >= 0)  # rows ascending
@@ -60,6 +60,17 @@ def test_sweep_finds_exactly_the_pairs_within_reach(n: int) -> None:
     got = pairs(P, grp, 4.0)
     assert got == brute(P, grp, 4.0)
     assert (len(got) > 0 or n < 10) and not any(3 in p for p in got)
+
+
+def test_batch_blocks_give_the_same_pairs_without_a_search() -> None:
+    from gcs_ptpf.core.law import group_block
+
+    rng = np.random.default_rng(9)
+    P = rng.uniform(0, 6, (6 * 50, 3))
+    grp = np.repeat(np.arange(50), 6).astype(np.int64)
+    assert group_block(grp) == 6 and group_block(np.zeros(7, dtype=np.int64)) == 0
+    assert group_block(rng.integers(0, 3, 12).astype(np.int64)) == 0
+    assert pairs(P, grp, 3.0, blk=6) == brute(P, grp, 3.0) == pairs(P, grp, 3.0)
 
 
 def test_nearest_neighbour_exact_and_per_group() -> None:

@@ -157,10 +157,11 @@ def test_ardupilot_loiter_without_rc_descends_and_lands_brake_holds(make_swarm) 
     g.pump(4.0)
     assert abs(s.truth().positions[0, 2] - z0) < 0.15  # BRAKE: position and altitude held
     assert set_mode_msg(g, LOITER).result == 0
-    g.pump(1.0)
-    z1 = s.truth().positions[0, 2]
-    assert z1 < z0 - 0.5  # no RC = throttle low: LOITER descends
-    g.pump(3.0)
+    g.pump(1.5)
+    # no RC = throttle low: LOITER descends, ramping (PILOT_ACCEL_Z) to PILOT_SPEED_UP 2.5 m/s;
+    # real ArduCopter SITL (arducopter_gcs_run_field_1vehicle.tlog): 1.71 m after 1.5 s
+    assert 1.2 < z0 - s.truth().positions[0, 2] < 2.3
+    g.pump(2.5)
     st = s.vehicle(0)
     assert s.truth().positions[0, 2] == 0.0 and st.mode == "LOITER" and st.armed  # landed
     assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=12.0) is not None
@@ -229,3 +230,34 @@ def test_cli_response_flag_per_vehicle(tmp_path) -> None:
         bad = tmp_path / "bad.toml"
         bad.write_text("dead_time = 0.1\n")
         load_profile(bad)
+
+
+@pytest.mark.network
+def test_px4_profile_takeoff_hold_land_through_the_airframe(make_swarm) -> None:
+    """Hold/Takeoff/Land keep working when their demands go through the px4 airframe."""
+    s = make_swarm(1, response="px4")
+    g = Gcs(s, 0)
+    g.connect()
+    assert g.arm().result == 0
+    assert g.command(22, math.nan, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
+    g.pump(8.0)  # spool-up 1 s, climb at <= MPC_TKO_SPEED, Hold at MIS_TAKEOFF_ALT
+    assert s.vehicle(0).mode == "HOLD"
+    assert s.truth().positions[0, 2] == pytest.approx(2.5, abs=0.1)
+    assert np.linalg.norm(s.truth().positions[0, :2] - s.spawn[0, :2]) < 0.05
+    assert g.command(21).result == 0  # NAV_LAND
+    g.pump(2.0)
+    assert s.truth().velocities[0, 2] == pytest.approx(-0.7, abs=0.05)
+    assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=8.0) is not None
+    assert s.truth().positions[0, 2] == 0.0
+
+
+@pytest.mark.network
+def test_ardupilot_profile_takeoff_and_land_through_the_airframe(make_swarm) -> None:
+    s = make_swarm(1, autopilot="ardupilot", response="ardupilot")
+    g = Gcs(s, 0)
+    guided_airborne(g, alt=4.0)
+    g.pump(2.0)
+    assert s.truth().positions[0, 2] == pytest.approx(4.0, abs=0.15)
+    assert set_mode_msg(g, 9).result == 0  # LAND
+    assert g.wait("HEARTBEAT", lambda m: not m.base_mode & 128, timeout=15.0) is not None
+    assert s.truth().positions[0, 2] == 0.0
