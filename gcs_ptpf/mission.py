@@ -465,11 +465,7 @@ def _vehicle_avoidance(avs: Section, separation: float, a_max: float,
                        a_brake: float) -> dict[str, Any]:
     """``[avoidance] vehicles, vehicle_margin, vehicle_cap, vehicle_lateral`` (docs/separation.md)."""
     on = avs.boolean("vehicles", True)
-    min_clearance = avs.number("min_clearance", 0.1, gt=0)
-    margin = avs.number("vehicle_margin", 1.5, gt=0)
-    if on and margin <= min_clearance:
-        raise avs.fail("vehicle_margin", f"must exceed avoidance.min_clearance = {min_clearance:g} m,"
-                       f" got {margin:g} m")
+    margin = avs.number("vehicle_margin", 1.5, gt=0)  # > min_clearance: AvoidanceParams checks
     cap = avs.number("vehicle_cap", a_max if math.isfinite(a_max) else a_brake, gt=0)
     lateral = avs.number("vehicle_lateral", 0.5, ge=0)
     return {"vehicles": on, "separation": separation, "vehicle_margin": margin,

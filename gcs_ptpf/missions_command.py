@@ -24,5 +24,6 @@ def run(args: argparse.Namespace) -> int:
     for m in missions:
         line = f"{m.name:<{width}}  {m.description}"
         print(f"{line}\n{'':<{width}}  {m.path}" if args.paths else line)
-    print(f"\n(in {missions_dir()}; use a name in place of a path: gcs-ptpf check {missions[0].name})")
+    example = next((m.name for m in missions if m.name == "paper_flight"), missions[0].name)
+    print(f"\n(in {missions_dir()}; use a name in place of a path: gcs-ptpf check {example})")
     return 0

@@ -21,43 +21,42 @@ def missions_dir() -> Path:
     ``mission_configs``)."""
     for candidate in (_PACKAGE / "missions", _PACKAGE.parent / "mission_configs"):
         if candidate.is_dir() and any(candidate.glob("*.toml")):
-            return candidate
+            return candidate.resolve()  # in a checkout: mission_configs/, as the docs name it
     return _PACKAGE / "missions"
 
 
 @dataclass(frozen=True)
 class ShippedMission:
-    name: str  # the file's stem: what `gcs-ptpf check NAME` accepts
+    name: str  # its path in the folder without .toml: what `gcs-ptpf check NAME` accepts
     description: str
     path: Path
 
 
 def shipped_missions() -> list[ShippedMission]:
-    """Every shipped mission, by name, with its ``[mission].description``."""
+    """Every shipped mission, by name, with its ``[mission].description``: the folder's own
+    files first (``paper_flight``), then those in sub-folders (``fields/rectangle_4ha``)."""
+    root = missions_dir()
     out = []
-    for path in sorted(missions_dir().glob("*.toml")):
+    paths = sorted(root.glob("*.toml")) + sorted(p for p in root.glob("*/**/*.toml"))
+    for path in paths:
         try:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
             desc = str(data.get("mission", {}).get("description", ""))
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             desc = f"(unreadable: {exc})"
-        out.append(ShippedMission(path.stem, desc, path))
+        out.append(ShippedMission(path.relative_to(root).with_suffix("").as_posix(), desc, path))
     return out
 
 
 def resolve_mission(spec: str | Path) -> Path:
     """``spec`` as a path when that file exists, else the shipped mission of that name
-    (``paper_flight`` or ``paper_flight.toml``), else ``spec`` unchanged (the caller's read fails
-    and names it)."""
+    (``paper_flight``, ``paper_flight.toml``, ``fields/rectangle_4ha``), else ``spec`` unchanged
+    (the caller's read fails and names it)."""
     p = Path(spec)
-    if p.exists():
+    if p.exists() or p.is_absolute() or ".." in p.parts:
         return p
-    if len(p.parts) == 1:  # a bare name, never a path into some folder
-        stem = p.stem if p.suffix == ".toml" else p.name
-        candidate = missions_dir() / f"{stem}.toml"
-        if candidate.is_file():
-            return candidate
-    return p
+    candidate = missions_dir() / (p if p.suffix == ".toml" else p.with_name(p.name + ".toml"))
+    return candidate if candidate.is_file() else p
 
 
 def names() -> list[str]:

@@ -90,10 +90,13 @@ def test_intent_and_flight_missions_differ_where_documented() -> None:
     intent = load_mission(CONFIGS / "paper_intent.toml")
     np.testing.assert_array_equal(intent.obstacles.velocity, [[0.9, 0.5, 0.075], [-0.5, 0.2, 0.0]])
     flight = load_mission(CONFIGS / "paper_flight.toml")
-    assert flight.control_rate == 50.0 and flight.control_substeps == 20
+    assert flight.control_rate == 50.0 and flight.control_substeps == 5  # 250 Hz physics
     assert flight.vehicles.plant.a_max == 10.0 and flight.vehicles.plant.lag == 0.05
     assert flight.vehicles.plant.ground and flight.delay_steps == 1
-    assert flight.law.controller.a_max == 10.0
+    # flown on PX4's response with position setpoints, under ArduCopter's tilt limit
+    assert flight.law.controller.a_max == 5.5
+    assert flight.vehicles.response is not None and flight.vehicles.response[0].name == "px4"
+    assert flight.flight.setpoint == "position+velocity+accel"
 
 
 def test_paper_dict_round_trips(paper_dict) -> None:

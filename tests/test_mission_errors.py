@@ -148,3 +148,37 @@ def test_initial_error_message_at_250_vehicles_is_summarised(paper_dict: dict[st
     first = msg.split("< rho0; ")[1].split(";")[0]
     assert first.startswith("vehicle 250 axis X"), first
     assert msg.rstrip().endswith("more vehicle/axis pairs")
+
+
+# --- shipped missions by name ----------------------------------------------------------------
+
+def test_a_shipped_mission_loads_by_name_from_anywhere(tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    from gcs_ptpf.mission import load_mission
+    from gcs_ptpf.shipped import shipped_missions
+
+    monkeypatch.chdir(tmp_path)
+    by_name = load_mission("paper_flight")
+    assert by_name.name == "paper_flight"
+    assert load_mission("paper_flight.toml").source == by_name.source
+    names = [m.name for m in shipped_missions()]
+    assert {"paper", "paper_intent", "paper_flight", "field_lawnmower"} <= set(names)
+    (tmp_path / "paper_flight").write_text("not toml [", encoding="utf-8")  # a local file wins
+    with pytest.raises(MissionError, match=r"^paper_flight: not valid TOML"):
+        load_mission("paper_flight")
+
+
+def test_unknown_mission_name_lists_the_shipped_ones(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from gcs_ptpf.mission import load_mission
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(MissionError, match=r"nor a shipped mission: .*paper_flight.*gcs-ptpf missions"):
+        load_mission("paper_fligth")
+
+
+def test_missions_command_lists_name_and_description(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["missions"]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.startswith("paper_flight "))
+    assert "flyable" in line

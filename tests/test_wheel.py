@@ -63,7 +63,7 @@ def test_wheel_lists_the_shipped_missions(installed: Path, tmp_path: Path) -> No
     assert r.returncode == 0, r.stderr
     for name in ("paper", "paper_flight", "paper_intent", "field_lawnmower"):
         assert any(line.split()[:1] == [name] for line in r.stdout.splitlines()), r.stdout
-    assert str(installed) in r.stdout  # found in the installed package, not the checkout
+    assert str(installed.resolve()) in r.stdout  # found in the installed package, not the checkout
 
 
 def test_wheel_checks_a_shipped_mission_by_name(installed: Path, tmp_path: Path) -> None:
@@ -78,4 +78,4 @@ def test_wheel_demo_default_mission_is_in_the_package(installed: Path, tmp_path:
     r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True,
                        text=True, timeout=120)
     path = Path(r.stdout.strip())
-    assert path.is_file() and str(path).startswith(str(installed)), r.stdout + r.stderr
+    assert path.is_file() and str(path).startswith(str(installed.resolve())), r.stdout + r.stderr

@@ -136,6 +136,8 @@ class LawOutput:
 
 
 AVOID_NONE, AVOID_BOUNDED, AVOID_PRINTED = 0, 1, 2
+#: |xi| past which the push between vehicles fades (to 0 at |xi| = 1) on that axis
+VEHICLE_FADE = 0.8
 
 
 @kernel
@@ -174,6 +176,11 @@ def command_kernel(
     if vc[0] > 0.5 and avoid_form != AVOID_NONE:
         uv, _cnt = vehicle_repulsion_kernel(P, Q, ids, grp, Pn, Qn, idn, grpn, K3, vc, delta,
                                             delta_all)
+        # The envelope wins: on an axis where this vehicle's own |xi1| or |xi2| is past
+        # VEHICLE_FADE the push fades linearly to 0 at the envelope's edge (docs/separation.md).
+        xi = np.maximum(np.abs(terms[1]), np.abs(terms[4]))
+        fade = np.minimum(np.maximum((1.0 - xi) / (1.0 - VEHICLE_FADE), 0.0), 1.0)
+        uv = uv * np.where(np.isfinite(fade), fade, 0.0)
         u_av += uv
         u = u + uv
     u_sat, norm, saturated, nonfinite = saturate_kernel(u, a_max)

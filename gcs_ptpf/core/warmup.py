@@ -7,6 +7,7 @@ numba it returns at once.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 
@@ -91,6 +92,10 @@ def warm_up(progress: Callable[[int, str], None] | None = None) -> float:
     return time.perf_counter() - t0
 
 
+#: seconds between "still compiling" lines
+HEARTBEAT_S = 20.0
+
+
 def _main() -> None:
     if not ENABLED:
         print("numba is not installed or GCS_PTPF_JIT=0: nothing to compile (numpy kernels)")
@@ -106,7 +111,19 @@ def _main() -> None:
         last[0] = now
         print(f"  [{k + 1}/{len(GROUPS)}] {name}{done}", flush=True)
 
-    total = warm_up(progress)
+    stop = threading.Event()
+
+    def heartbeat() -> None:  # a long group (the simulator's, ~1-4 min) is never silent
+        while not stop.wait(HEARTBEAT_S):
+            print(f"      ... still compiling, {time.perf_counter() - t0:.0f} s so far", flush=True)
+
+    beat = threading.Thread(target=heartbeat, name="warmup-heartbeat", daemon=True)
+    beat.start()
+    try:
+        total = warm_up(progress)
+    finally:
+        stop.set()
+        beat.join()
     print(f"  done: compiled the kernels in {total:.1f} s (last group "
           f"{time.perf_counter() - last[0]:.0f} s)", flush=True)
 

@@ -55,13 +55,14 @@ def default_cell(swath_m: float) -> float:
     return max(0.01, math.floor(min(0.2, swath_m / CELLS_PER_SWATH) * 100) / 100)
 
 
-def field_raster(field: MultiPolygon, cell: float, margin: float
+def field_raster(field: MultiPolygon, cell: float, margin: float,
+                 bounds: tuple[float, float, float, float] | None = None
                  ) -> tuple[float, float, int, int, NDArray[np.bool_]]:
-    """Grid over the field's bounds + margin: (x0, y0, nx, ny, in_field)."""
-    minx, miny, maxx, maxy = field.bounds
+    """Grid over ``bounds`` (default: the field's) + margin: (x0, y0, nx, ny, in_field)."""
+    minx, miny, maxx, maxy = field.bounds if bounds is None else bounds
     x0, y0 = math.floor((minx - margin) / cell) * cell, math.floor((miny - margin) / cell) * cell
-    nx = int(math.ceil((maxx + margin - x0) / cell))
-    ny = int(math.ceil((maxy + margin - y0) / cell))
+    nx = math.ceil((maxx + margin - x0) / cell)
+    ny = math.ceil((maxy + margin - y0) / cell)
     xs = x0 + (np.arange(nx) + 0.5) * cell
     ys = y0 + (np.arange(ny) + 0.5) * cell
     shapely.prepare(field)
@@ -143,7 +144,8 @@ def _stamp(quads: NDArray[np.float64], x0: float, y0: float, cell: float, nx: in
         px = x0 + (cx + 0.5) * cell
         py = y0 + (cy + 0.5) * cell
         # orientation of the quad (the boom may run either way round): sign of its area
-        area = np.cross(q[:, 1] - q[:, 0], q[:, 3] - q[:, 0])
+        e1, e3 = q[:, 1] - q[:, 0], q[:, 3] - q[:, 0]
+        area = e1[:, 0] * e3[:, 1] - e1[:, 1] * e3[:, 0]
         sgn = np.where(area >= 0, 1.0, -1.0)[:, None, None]
         inside = np.ones((len(q), hmax, wmax), dtype=bool)
         for e in range(4):
@@ -164,7 +166,13 @@ def compute_coverage(field: MultiPolygon, swath_m: float, P: NDArray[np.float64]
     from scipy import ndimage
 
     cell = default_cell(swath_m) if cell is None else float(cell)
-    x0, y0, nx, ny, in_field = field_raster(field, cell, margin=swath_m)
+    # the grid holds the field and every sprayed sample's boom, so off-field spray is all counted
+    bounds = list(field.bounds)
+    sprayed_xy = P[..., :2][on]
+    if len(sprayed_xy):
+        bounds[:2] = np.minimum(bounds[:2], sprayed_xy.min(axis=0))
+        bounds[2:] = np.maximum(bounds[2:], sprayed_xy.max(axis=0))
+    x0, y0, nx, ny, in_field = field_raster(field, cell, margin=swath_m, bounds=tuple(bounds))
     half = 0.5 * swath_m
     step = max(swath_m / 4, 2 * cell)
     runs = spray_runs(P, on)

@@ -70,6 +70,7 @@ class Plan:
     turn_radius: float
     swath: float
     strip: float
+    spacing: float  # neighbouring vehicles (and swaths) this far apart: swath - actual overlap
 
 
 def longest_edge_angle(field: MultiPolygon) -> float:
@@ -87,18 +88,22 @@ def longest_edge_angle(field: MultiPolygon) -> float:
 
 def plan_passes(field: MultiPolygon, swath: float, vehicles: int, height: float,
                 headland: float | None = None, angle_deg: float | None = None,
-                origin: Geodetic | None = None) -> Plan:
-    """Boustrophedon passes over ``field`` (mission frame): see the module doc."""
+                origin: Geodetic | None = None, overlap: float = 0.0) -> Plan:
+    """Boustrophedon passes over ``field`` (mission frame): see the module doc.
+
+    ``overlap`` (m) narrows the spacing of neighbouring swaths to ``swath - overlap`` (vehicles
+    and passes alike), a margin against the tracking error between two neighbours.
+    """
     if swath <= 0 or vehicles < 1 or height <= 0:
         raise UserError("--swath, --vehicles and --height must be positive")
-    S = vehicles * swath
-    # a half circle between passes S apart; 1 cm short of S / 2 so that the two corners' cuts
-    # (r each) fit the S-long connecting leg after the waypoints are rounded to a millimetre
-    r = round(S / 2.0 - 0.01, 3)
-    M = r + 2.0 if headland is None else float(headland)
-    if M < r + 0.5:
-        raise UserError(f"--headland {M:g} m: a U-turn of radius {r:g} m (half the pass spacing "
-                        f"{S:g} m) needs a headland of at least {r + 0.5:g} m beyond the field")
+    if not 0 <= overlap < swath:
+        raise UserError(f"--overlap must be in [0, swath), got {overlap:g}")
+    spacing = swath - overlap  # the widest neighbour spacing allowed; evened out below
+    # U-turns: a half circle between passes S apart; 1 cm short of S / 2 so that the two
+    # corners' cuts (r each) fit the S-long connecting leg once the waypoints are rounded to 1 mm
+    r_nominal = vehicles * spacing / 2.0
+    hl = r_nominal + 2.0 if headland is None else float(headland)
+    # (S, r and the headland are fixed once the strips are counted, below)
     theta = (math.radians(90.0 - angle_deg) if angle_deg is not None
              else longest_edge_angle(field))
     # +u along the passes; +v across, v = 90 degrees counter-clockwise of u
@@ -106,7 +111,15 @@ def plan_passes(field: MultiPolygon, swath: float, vehicles: int, height: float,
     across = np.array([-along[1], along[0]])
     uv = affinity.rotate(field, -theta, origin=(0, 0), use_radians=True)
     umin_all, vmin, umax_all, vmax = uv.bounds
-    n = max(1, math.ceil((vmax - vmin) / S - 1e-6))
+    # as few strips as the spacing allows, then spaced evenly so that the formation's swaths
+    # span the field's width exactly: no strip hangs over an edge, the overlap is >= overlap
+    n = max(1, math.ceil((vmax - vmin) / (vehicles * spacing) - 1e-3))  # 1 permil: rounding
+    spacing = math.floor((vmax - vmin) / (n * vehicles) * 1000) / 1000
+    S = vehicles * spacing
+    r = round(S / 2.0 - 0.01, 3)
+    if hl < r + 0.5:
+        raise UserError(f"--headland {hl:g} m: a U-turn of radius {r:g} m (half the pass spacing "
+                        f"{S:g} m) needs a headland of at least {r + 0.5:g} m beyond the field")
     v0 = 0.5 * (vmin + vmax) - 0.5 * n * S
     strips: list[tuple[float, float, float]] = []  # (v centre, u min, u max)
     for k in range(n):
@@ -119,14 +132,14 @@ def plan_passes(field: MultiPolygon, swath: float, vehicles: int, height: float,
         raise UserError("the field has no area")
     pts: list[tuple[float, float]] = []
     passes_uv: list[tuple[tuple[float, float], tuple[float, float]]] = []
-    start = strips[0][1] - M
+    start = strips[0][1] - hl
     for j, (vc, lo, hi) in enumerate(strips):
         forward = j % 2 == 0
         if j + 1 < len(strips):
             _, lo2, hi2 = strips[j + 1]
-            end = max(hi, hi2) + M if forward else min(lo, lo2) - M
+            end = max(hi, hi2) + hl if forward else min(lo, lo2) - hl
         else:
-            end = hi + M if forward else lo - M
+            end = hi + hl if forward else lo - hl
         pts += [(start, vc), (end, vc)]
         passes_uv.append(((start, vc), (end, vc)))
         start = end
@@ -136,11 +149,11 @@ def plan_passes(field: MultiPolygon, swath: float, vehicles: int, height: float,
     # the U-turn corners share a waypoint pair: (end_j, v_j) -> (end_j, v_j+1)
     passes = [(np.asarray(a[0]) * along + a[1] * across, np.asarray(b[0]) * along + b[1] * across)
               for a, b in passes_uv]
-    offsets = np.round([np.append((i - 0.5 * (vehicles - 1)) * swath * across, 0.0)
+    offsets = np.round([np.append((i - 0.5 * (vehicles - 1)) * spacing * across, 0.0)
                         for i in range(vehicles)], 3)
     bearing = (90.0 - math.degrees(theta)) % 360.0
     return Plan(field, origin or Geodetic(0, 0, 0), bearing, along, across, wps, passes, offsets,
-                r, swath, S)
+                r, swath, S, spacing)
 
 
 # --- the mission file -------------------------------------------------------------------------
@@ -215,7 +228,7 @@ def _ring(coords: Any) -> list[list[float]]:
 def plan_mission(field_path: str | Path, swath: float, vehicles: int, *, height: float = 3.0,
                  speed: float | None = None, headland: float | None = None,
                  angle: float | None = None, template: str | Path = TEMPLATE,
-                 name: str | None = None, alt: float | None = None,
+                 name: str | None = None, alt: float | None = None, overlap: float = 0.0,
                  command: str = "") -> tuple[str, Plan]:
     """The planned mission's TOML text and its geometry."""
     t_path = Path(template)
@@ -230,7 +243,7 @@ def plan_mission(field_path: str | Path, swath: float, vehicles: int, *, height:
     field = to_mission_frame(polys, origin)
     if field.is_empty:
         raise UserError(f"{field_path}: the field has no area")
-    plan = plan_passes(field, swath, vehicles, height, headland, angle, origin)
+    plan = plan_passes(field, swath, vehicles, height, headland, angle, origin, overlap)
     plan.origin = origin
     ref_t = tpl.get("reference", {})
     v = float(speed if speed is not None else ref_t.get("speed", 1.5))
@@ -295,7 +308,8 @@ def plan_mission(field_path: str | Path, swath: float, vehicles: int, *, height:
         doc["formation"] = {"offsets": [[float(c) for c in d] for d in plan.offsets]}
         doc["topology"] = _topology(vehicles, tpl)
     doc["spray"] = {
-        "swath_m": float(swath), "min_height": round(0.5 * height, 3), "command": "servo",
+        "swath_m": float(swath), "min_height": round(0.5 * height, 3),
+        "pass_bearing": round(plan.bearing_deg, 3), "command": "servo",
         "channel": 9, "pwm_on": 1900, "pwm_off": 1100,
         "area": [{"exterior": _ring(p.exterior.coords),
                   "holes": [_ring(h.coords) for h in p.interiors]} for p in field.geoms],
@@ -305,11 +319,12 @@ def plan_mission(field_path: str | Path, swath: float, vehicles: int, *, height:
         + (f":\n#   {command}" if command else ""),
         f"# Field {area_ha:.3f} ha; {len(plan.passes)} boustrophedon passes on bearing "
         f"{plan.bearing_deg:.1f} deg, {plan.strip:g} m apart ({vehicles} vehicles x {swath:g} m "
-        "swath),",
+        f"swath, {swath - plan.spacing:.3g} m overlap: passes evened out across the field),",
         f"# U-turns of radius {plan.turn_radius:g} m in the headland; the formation's offsets are "
         "fixed in the mission frame",
-        "# (across the passes): docs/field-jobs.md. Spray on = swath centre inside [spray] area "
-        "minus its holes.",
+        "# (across the passes): docs/field-jobs.md. Spray on = swath centre in the [spray] zone: "
+        "the area grown",
+        "# by the boom's half width across the passes, minus its holes grown by the boom's reach.",
         f"# Every other section is copied from the template {t_path.name} (flyable on the px4 "
         "response).",
     ])
@@ -333,6 +348,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--angle", metavar="DEG", type=float, default=None,
                         help="pass bearing, degrees clockwise from north (default: along the "
                              "field's longest edge)")
+    parser.add_argument("--overlap", metavar="O", type=float, default=0.0,
+                        help="planned overlap of neighbouring swaths (m, default 0): vehicles "
+                             "and passes W - O apart, a margin for tracking errors")
     parser.add_argument("--template", metavar="MISSION", type=Path, default=TEMPLATE,
                         help="mission whose other sections are copied (default field_lawnmower.toml)")
     parser.add_argument("--name", default=None, help="mission name (default: the field file's stem)")
@@ -345,7 +363,8 @@ def run(args: argparse.Namespace) -> int:
     cmd = "gcs-ptpf plan " + " ".join(shlex.quote(a) for a in sys.argv[2:]) if len(sys.argv) > 2 else ""
     text, plan = plan_mission(args.field, args.swath, args.vehicles, height=args.height,
                               speed=args.speed, headland=args.headland, angle=args.angle,
-                              template=args.template, name=args.name, command=cmd)
+                              template=args.template, name=args.name, overlap=args.overlap,
+                              command=cmd)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")
     mission = load_mission(args.out)  # what we wrote must parse

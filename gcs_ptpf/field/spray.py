@@ -1,15 +1,26 @@
 """The ``[spray]`` section: where spraying is on, and the MAVLink commands that switch it.
 
 Spray state of a vehicle at a sample: **on** when its swath centre (its position, x and y) is
-inside the field minus its holes and it is at or above ``min_height``; off otherwise (climbing,
-turning in the headland, crossing a hole or a concave notch). The state is a pure function of
-the position, so the simulator's record, a replay of a log and the live loop all derive the
+inside the *spray zone* and it is at or above ``min_height``; off otherwise (climbing, turning in
+the headland, crossing a concave notch, near a hole). The spray zone is the field grown by
+``edge_reach`` across the passes (the boom still reaches the field: no unsprayed band along an
+edge parallel to the passes) minus its holes grown by the boom's reach: a hole (trees, a
+building) is never under the boom. With
+``pass_bearing`` (the passes' compass bearing; the planner writes it) a hole grows by
+``hole_clearance`` (default W/2 + 0.2 m) to each side *across* the passes only (the Minkowski sum
+with the boom, a segment across the track), so a vehicle stops spraying when its boom reaches the
+hole's edge, not W/2 before it; without it the hole grows by a disc of that radius. The state is a
+pure function of the position, so the simulator's record, a replay of a log and the live loop all derive the
 same state from the positions they have (:func:`spray_state`).
 
 ```toml
 [spray]
 swath_m = 6.0                 # swath width of one vehicle (m)
 min_height = 1.5              # m: no spraying below (take-off, landing)
+pass_bearing = 73.0           # deg: direction of the passes (the boom lies across it)
+hole_clearance = 3.2          # m: default swath_m / 2 + 0.2
+edge_reach = 3.0              # m: with pass_bearing, default swath_m / 2 (spray while any of the
+                              # boom is over the field); without, 0 (swath centre inside)
 command = "servo"             # "servo": MAV_CMD_DO_SET_SERVO (183); "relay": DO_SET_RELAY (181)
 channel = 9                   # servo output (AUX1 on PX4 = 9 with 8 main outputs) / relay number
 pwm_on = 1900
@@ -22,6 +33,7 @@ holes = [[[x, y], ...], ...]  # obstacles / no-spray zones
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -43,6 +55,7 @@ class SpraySpec:
 
     swath_m: float
     field: MultiPolygon
+    zone: MultiPolygon  # where the swath centre may spray: field minus the grown holes
     min_height: float = 1.0
     command: str = "servo"  # "servo" (183) or "relay" (181)
     channel: int = 9
@@ -55,16 +68,20 @@ class SpraySpec:
         return float(self.field.area)
 
     def geometry(self) -> MultiPolygon:
+        """The spray zone, prepared for fast point tests."""
         if self._prepared is None:
-            shapely.prepare(self.field)
+            shapely.prepare(self.zone)
             object.__setattr__(self, "_prepared", True)
-        return self.field
+        return self.zone
 
 
 def parse_spray(sec: Section) -> SpraySpec:
     """Validate a ``[spray]`` section (see the module doc)."""
     swath = sec.number("swath_m", gt=0)
     min_height = sec.number("min_height", 1.0)
+    bearing = sec.number("pass_bearing", None) if sec.has("pass_bearing") else None
+    clearance = sec.number("hole_clearance", 0.5 * swath + 0.2, ge=0)
+    edge_reach = sec.number("edge_reach", 0.5 * swath if bearing is not None else 0.0, ge=0)
     command = sec.string("command", "servo", ("servo", "relay"))
     channel = sec.integer("channel", 9, minimum=0, maximum=255)
     pwm_on = sec.integer("pwm_on", 1900, minimum=0, maximum=65535)
@@ -92,7 +109,46 @@ def parse_spray(sec: Section) -> SpraySpec:
     geom = field_from_rings(areas)
     if geom.is_empty or geom.area <= 0:
         raise sec.fail("area", "the field has no area")
-    return SpraySpec(swath, geom, min_height, command, channel, pwm_on, pwm_off)
+    zone = spray_zone(geom, clearance, bearing, edge_reach)
+    return SpraySpec(swath, geom, zone, min_height, command, channel, pwm_on, pwm_off)
+
+
+def _sweep(poly: Any, n: NDArray[np.float64]) -> Any:
+    """Minkowski sum of a polygon (its exterior) with the segment [-n, n]."""
+    from shapely import affinity
+    from shapely.geometry import Polygon
+
+    parts = [poly, affinity.translate(poly, *n), affinity.translate(poly, *(-n))]
+    c = np.asarray(poly.exterior.coords)
+    for a, b in itertools.pairwise(c):  # each edge swept across: a parallelogram
+        parts.append(Polygon([a - n, b - n, b + n, a + n]).buffer(0))
+    return shapely.union_all(parts)
+
+
+def spray_zone(field: MultiPolygon, clearance: float, bearing: float | None,
+               edge_reach: float = 0.0) -> MultiPolygon:
+    """Where the swath centre sprays: the field's exteriors grown by ``edge_reach`` and minus
+    its holes grown by ``clearance``, across ``bearing`` (a boom across the passes), or by
+    discs without a bearing."""
+    from shapely.geometry import Polygon
+
+    from gcs_ptpf.field.geometry import as_multipolygon
+
+    n = None
+    if bearing is not None:
+        th = np.radians(90.0 - bearing)
+        n = np.array([-np.sin(th), np.cos(th)])  # across the passes
+
+    def grow(poly: Any, d: float) -> Any:
+        if d <= 0:
+            return poly
+        return poly.buffer(d) if n is None else _sweep(poly, n * d)
+
+    outer = shapely.union_all([grow(Polygon(p.exterior), edge_reach) for p in field.geoms])
+    holes = [grow(Polygon(h), clearance) for p in field.geoms for h in p.interiors]
+    if holes:
+        outer = outer.difference(shapely.union_all(holes))
+    return as_multipolygon(outer)
 
 
 def spray_state(spec: SpraySpec, P: ArrayLike) -> NDArray[np.bool_]:

@@ -190,8 +190,30 @@ def write_outputs(out: Path, result: RunResult, runner: LiveRunner, figures: boo
     return paths
 
 
+class _StderrNow(logging.StreamHandler):  # type: ignore[type-arg]
+    """Writes to the *current* sys.stderr: under the rich status view that is its proxy, which
+    prints above the live table instead of through it."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.stream = sys.stderr
+        super().emit(record)
+
+
+def enable_progress() -> None:
+    """Warnings, and the live loop's start-up/stop progress lines (gcs_ptpf.live.progress), on
+    stderr: what it connects to, which vehicle it still waits for and why, the handshake, the stop."""
+    root = logging.getLogger()
+    if not any(isinstance(h, _StderrNow) for h in root.handlers):
+        handler = _StderrNow()
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        root.addHandler(handler)
+        if root.level == logging.NOTSET or root.level > logging.WARNING:
+            root.setLevel(logging.WARNING)
+    logging.getLogger("gcs_ptpf.live.progress").setLevel(logging.INFO)
+
+
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    enable_progress()
     mission = apply_vehicle_arguments(load_mission(args.mission), args)
     endpoints = parse_endpoint_flags(args.endpoint, mission)
     try:

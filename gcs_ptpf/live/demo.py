@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs_ptpf.cli_types import positive_float
-from gcs_ptpf.live.command import fly, open_links, preflight, recording, write_outputs
+from gcs_ptpf.live.command import enable_progress, fly, open_links, preflight, recording, write_outputs
 from gcs_ptpf.live.runner import RunOptions, RunResult
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.response import profile
@@ -99,6 +99,7 @@ def demo_mission(args: argparse.Namespace) -> Mission:
 
 
 def run(args: argparse.Namespace) -> int:
+    enable_progress()
     mission = demo_mission(args)
     speedup = 1.0 if args.realtime else args.speedup
     events = preflight(mission, args.force)

@@ -59,6 +59,9 @@ from gcs_ptpf.mission import Mission, initial_error_summary
 from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
 
 log = logging.getLogger("gcs_ptpf.live")
+#: start-up and stop progress lines (connecting, EKF origins, handshake, stop); INFO, so silent
+#: unless enabled: `gcs-ptpf run` / `demo` turn it on (live/command.py)
+progress = logging.getLogger("gcs_ptpf.live.progress")
 
 #: s (wall) between reads of every link whatever the selector says (see LiveRunner.pump)
 SWEEP = 0.05
@@ -72,6 +75,8 @@ STALL_PARAMS = {"px4": ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"), "ardupilot": ("GUID_
 PARAM_TIMEOUT = 5.0
 #: wall s between two "vehicle N: waiting for ..." lines while the vehicles get ready
 PROGRESS_EVERY = 5.0
+#: up to this many vehicles, progress says "connected" / "stopped" per vehicle (else a count)
+PROGRESS_PER_VEHICLE = 12
 #: wall s a tick waits, after a vehicle's sample, for others arriving with it (latency bound)
 GATHER = 0.001
 F32_MAX = float(np.finfo(np.float32).max)
@@ -255,11 +260,23 @@ class LiveRunner:
     # --- phases --------------------------------------------------------------------------
 
     def connect(self) -> None:
-        deadline = time.monotonic() + self.mission.flight.heartbeat_timeout
+        timeout = self.mission.flight.heartbeat_timeout
+        progress.info("connecting to %d vehicle(s): waiting for a heartbeat from each "
+                      "(flight.heartbeat_timeout %g s) ...", len(self.links), timeout)
+        t_start = time.monotonic()
+        deadline = t_start + timeout
+        last_progress = t_start
         while time.monotonic() < deadline and not self.stopped():
             self.pump(0.05)
             if all(link.heartbeat is not None for link in self.links):
                 break
+            now = time.monotonic()
+            if now - last_progress >= PROGRESS_EVERY:
+                last_progress = now
+                for link in self.links:
+                    if link.heartbeat is None:
+                        progress.info("vehicle %d: waiting for a heartbeat (system %d on %s), %.0f s",
+                                      link.index + 1, link.sysid, link.endpoint, now - t_start)
         missing = [link for link in self.links if link.heartbeat is None]
         if missing:
             names = ", ".join(f"vehicle {link.index + 1} (system {link.sysid} on {link.endpoint})"
@@ -276,8 +293,14 @@ class LiveRunner:
                     f"says autopilot {what}; this bridge flies PX4 (12) and ArduPilot (3) only (set "
                     "[[vehicle]] autopilot or --autopilot if the heartbeat is wrong)")
             mode = link.heartbeat.mode if link.heartbeat else ""
+            if len(self.links) <= PROGRESS_PER_VEHICLE:
+                progress.info("vehicle %d: connected, %s, mode %s", link.index + 1, ap, mode or "?")
             self.event("connected", link.index + 1, autopilot=ap, mode=mode,
                        **({"address": link.pinned_address} if link.pinned_address else {}))
+        if len(self.links) > PROGRESS_PER_VEHICLE:
+            aps = [link.autopilot for link in self.links]
+            progress.info("connected to all %d vehicles (%s)", len(self.links),
+                          ", ".join(f"{aps.count(a)} {a}" for a in sorted(set(aps), key=str)))
 
     def check_stall(self) -> None:
         """Refuse a vehicle that would fly on its last command longer than flight.max_stall if
@@ -288,6 +311,8 @@ class LiveRunner:
         if not math.isfinite(max_stall):
             return
         wanted = [STALL_PARAMS.get(link.autopilot or "", ()) for link in self.links]
+        progress.info("reading each vehicle's offboard-loss timeout (%s) ...",
+                      ", ".join(sorted({n[0] for n in wanted if n})) or "none")
         deadline = time.monotonic() + PARAM_TIMEOUT
         last_req = -math.inf
         while not self.stopped():
@@ -329,6 +354,8 @@ class LiveRunner:
         # a fresh ArduCopter SITL needs ~40 s for its EKF to set an origin: wait up to
         # flight.ready_timeout, saying every PROGRESS_EVERY s who is still awaited and for what
         ready_timeout = self.mission.flight.ready_timeout
+        progress.info("waiting for each vehicle's LOCAL_POSITION_NED%s (flight.ready_timeout %g s) ...",
+                      " and EKF origin" if any(need_origin) else "", ready_timeout)
         t_start = time.monotonic()
         deadline = t_start + ready_timeout
         last_req = -math.inf
@@ -448,9 +475,17 @@ class LiveRunner:
         now = time.monotonic()
         for s in self.sessions:
             s.begin_start(now)
+        progress.info("handshake (PX4: stream setpoints, arm, OFFBOARD; ArduPilot: GUIDED, arm, "
+                      "take-off), at most %g s ...", self.opt.startup_timeout)
         deadline = now + self.opt.startup_timeout
         next_tick = time.monotonic()
+        last_progress = now
         while not self.stopped():
+            if time.monotonic() - last_progress >= PROGRESS_EVERY:
+                last_progress = time.monotonic()
+                for s in self.sessions:
+                    if not s.ready:
+                        progress.info("vehicle %d: handshake step %s", s.link.index + 1, s.phase)
             self.pump(max(0.0, next_tick - time.monotonic()))
             if time.monotonic() < next_tick:
                 continue
@@ -471,6 +506,8 @@ class LiveRunner:
                 raise StartupError(f"start-up did not finish in {self.opt.startup_timeout:g} s: {slow}")
         for s in self.sessions:
             self.event("ready", s.link.index + 1, mode=s.link.heartbeat.mode if s.link.heartbeat else "")
+        if all(s.ready for s in self.sessions):
+            progress.info("all %d vehicle(s) ready: flying the mission", len(self.sessions))
 
     # --- mission -------------------------------------------------------------------------
 
@@ -812,6 +849,9 @@ class LiveRunner:
             if not s.stopping or hl.active:
                 s.begin_stop(now, land)
         deadline = now + self.opt.stop_timeout
+        progress.info("stopping: every vehicle to %s, confirmed by ACK and heartbeat (at most %g s) ...",
+                      "LAND" if land else "its hold mode", self.opt.stop_timeout)
+        last_progress = now
         while time.monotonic() < deadline:
             self.pump(0.02)
             now = time.monotonic()
@@ -819,8 +859,19 @@ class LiveRunner:
                 s.advance(now, 0.0)
             if all(s.phase in ("stopped", "failed") for s in self.sessions):
                 break
+            if now - last_progress >= PROGRESS_EVERY:
+                last_progress = now
+                for s in self.sessions:
+                    if s.phase not in ("stopped", "failed"):
+                        progress.info("vehicle %d: stopping, step %s", s.link.index + 1, s.phase)
+        n_stopped = sum(s.phase == "stopped" for s in self.sessions)
+        progress.info("stopped %d of %d vehicle(s)", n_stopped, len(self.sessions))
         for s in self.sessions:
             hb = s.link.heartbeat
+            if s.phase != "stopped" or len(self.sessions) <= PROGRESS_PER_VEHICLE:
+                progress.info("vehicle %d: %s, mode %s%s", s.link.index + 1,
+                              "stopped" if s.phase == "stopped" else "STOP FAILED",
+                              hb.mode if hb else "?", f" ({s.error})" if s.error else "")
             self.event("stopped" if s.phase == "stopped" else "stop_failed", s.link.index + 1,
                        mode=hb.mode if hb else "?", error=s.error)
 
@@ -1026,18 +1077,25 @@ def adsb_obstacle(msg: Any, origin: Any, radius: float
 
 
 #: ``gcs-ptpf run``'s exit status (README, "What it does on every fault")
-EXIT_OK = 0  # mission complete (or stopped by the operator) with every vehicle in the loop
+EXIT_OK = 0  # mission complete, every vehicle in the loop to the end
 EXIT_STARTUP = 2  # refused to start (bad input, no heartbeat, handshake refused ...)
-EXIT_VEHICLES_LOST = 3  # flown to its end (or the operator's stop), some vehicles lost on the way
+EXIT_VEHICLES_LOST = 3  # flown to its end, some vehicles lost on the way
 EXIT_ALL_OUT = 4  # every vehicle left the loop: the flight ended there
+EXIT_INTERRUPTED = 130  # stopped by the operator before the end (Ctrl-C, a stop event): 128 + SIGINT
+EXIT_TERMINATED = 143  # stopped by SIGTERM before the end: 128 + SIGTERM
 
 
 def exit_code(stop_reason: str | None, completed: int, count: int) -> int:
-    """The exit status of a flight that ran: 0 all vehicles flew to the end (mission complete,
-    or a stop asked for by the operator: signal, stop event), 3 some were lost, 4 all were
-    ("all vehicles out")."""
+    """The exit status of a flight that ran: 0 only for a completed mission with every vehicle
+    to the end; 4 all vehicles out; 130 / 143 stopped by the operator (Ctrl-C or a stop event /
+    SIGTERM: after the same clean stop, but the mission was not completed); 3 completed with some
+    vehicles lost."""
     if stop_reason == "all vehicles out" or (count and completed == 0):
         return EXIT_ALL_OUT
+    if stop_reason == "signal SIGTERM":
+        return EXIT_TERMINATED
+    if stop_reason is not None and stop_reason != "mission complete":
+        return EXIT_INTERRUPTED  # signal SIGINT, "stop requested" (stop event, request_stop())
     if completed < count:
         return EXIT_VEHICLES_LOST
     return EXIT_OK

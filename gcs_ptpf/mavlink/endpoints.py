@@ -21,7 +21,8 @@ def endpoint_problem(conn: str) -> str | None:
     m = _NET.match(conn)
     if m:
         port = int(m["port"])
-        if not 0 < port < 65536:
+        listening = m[1] in ("udpin", "udp", "tcpin")  # port 0: the system picks one
+        if not (0 if listening else 1) <= port <= 65535:
             return f"port {port} is not in 1..65535"
         if not m["host"]:
             return "the host is empty"

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs_ptpf.live.runner import EXIT_ALL_OUT, EXIT_OK, EXIT_VEHICLES_LOST, exit_code
+from gcs_ptpf.live.runner import (
+    EXIT_ALL_OUT,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_TERMINATED,
+    EXIT_VEHICLES_LOST,
+    exit_code,
+)
 from gcs_ptpf.metrics import MetricsAccumulator
 
 
@@ -50,10 +57,13 @@ def test_all_masked_sample_changes_nothing() -> None:
 
 def test_exit_codes() -> None:
     assert exit_code("mission complete", 6, 6) == EXIT_OK == 0
-    assert exit_code("signal SIGINT", 6, 6) == EXIT_OK
+    # an operator's stop is clean but not a completed mission: 128 + the signal
+    assert exit_code("signal SIGINT", 6, 6) == EXIT_INTERRUPTED == 130
+    assert exit_code("stop requested", 6, 6) == EXIT_INTERRUPTED
+    assert exit_code("signal SIGTERM", 2, 6) == EXIT_TERMINATED == 143
     assert exit_code("mission complete", 5, 6) == EXIT_VEHICLES_LOST == 3
-    assert exit_code("signal SIGTERM", 2, 6) == EXIT_VEHICLES_LOST
     assert exit_code("all vehicles out", 0, 6) == EXIT_ALL_OUT == 4
+    assert exit_code("signal SIGINT", 0, 6) == EXIT_ALL_OUT
 
 
 def test_vehicle_clock_runs_on_when_every_vehicle_is_silent() -> None:

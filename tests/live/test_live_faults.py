@@ -246,7 +246,7 @@ def test_sigint_to_gcs_ptpf_run_leaves_every_vehicle_in_hold(tmp_path: Path) -> 
             time.sleep(0.05)
         gcs.send_signal(signal.SIGINT)
         stdout, stderr = gcs.communicate(timeout=60.0)
-        assert gcs.returncode == 0, (stdout, stderr)
+        assert gcs.returncode == 130, (stdout, stderr)  # a clean stop, not a completed mission
         assert "stop: signal SIGINT" in stdout, stdout
         t_exit, _ = _mock_status(sock, ctl)
         while _mock_status(sock, ctl)[0] < t_exit + 2.0:  # a failsafe would have landed them by now

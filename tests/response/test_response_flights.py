@@ -30,10 +30,21 @@ def mission(name: str, **changes: dict[str, Any]) -> Mission:
     return parse_mission(data, str(path))
 
 
-def first_wave(name: str, profile: str) -> Mission:
-    """The first wave's design of a shipped mission: acceleration setpoints, no prediction."""
-    return mission(name, vehicles={"response": {"profile": profile}},
-                   flight={"setpoint": "accel", "predict": False})
+def first_wave(name: str, profile: str, predict: bool = False) -> Mission:
+    """The first wave's design of a shipped mission (acceleration setpoints, a_max 10, K3 15,
+    its velocity envelope), flown on ``profile``'s response."""
+    path = MISSIONS / f"{name}.toml"
+    data = tomllib.loads(path.read_text())
+    data["vehicles"]["response"] = {"profile": profile}
+    data["flight"].update({"setpoint": "accel", "predict": predict})
+    data["controller"]["a_max"] = 10.0
+    data["avoidance"].update({"a_brake": 10.0, "K3": [15.0] * 3})
+    data["simulation"]["physics_rate"] = 1000.0
+    if name == "paper_flight":
+        data["envelope"]["velocity"]["rho0"] = [4.5] * 3
+    else:
+        data["envelope"]["velocity"].update({"rho0": [4.0, 4.0, 5.225], "rho_inf": [3.0] * 3})
+    return parse_mission(data, str(path))
 
 
 def guaranteed(m: dict[str, Any]) -> None:
@@ -73,8 +84,7 @@ def test_negative_control_first_wave_design_diverges_on_ardupilot() -> None:
 @pytest.mark.slow
 def test_prediction_reduces_the_violations_of_acceleration_setpoints() -> None:
     without = simulate(first_wave("paper_flight", "px4"), record=False).metrics
-    with_p = simulate(mission("paper_flight", vehicles={"response": {"profile": "px4"}},
-                              flight={"setpoint": "accel", "predict": True}), record=False).metrics
+    with_p = simulate(first_wave("paper_flight", "px4", predict=True), record=False).metrics
     assert with_p["violations"] < 0.2 * without["violations"]
     assert with_p["saturated_fraction"] < without["saturated_fraction"]
 
