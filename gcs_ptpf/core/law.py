@@ -147,10 +147,18 @@ def command_kernel(
     a_max: float, avoid_form: int, K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray,
     radius: NDArray, a_printed: float, terms: NDArray, u_av: NDArray, ids: NDArray,
     grp: NDArray, Pn: NDArray, Qn: NDArray, idn: NDArray, grpn: NDArray, vc: NDArray,
-    delta_all: NDArray,
+    delta_all: NDArray, Pa: NDArray, Qa: NDArray,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
     """(15)-(19) and saturation given the filter outputs: ``(u, |u| raw, saturated, nonfinite,
     active pairs)``; ``terms`` (7, N, 3) and ``u_av`` (N, 3) are filled in place.
+
+    ``P``, ``Q`` are the states the law tracks with (the measured ones, or in the reference
+    setpoint modes the reference, :mod:`gcs_ptpf.core.setpoint`); ``Pa``, ``Qa`` the states the
+    collision prediction (birds and vehicles) uses. The drivers pass the law's own states: in
+    the reference modes the avoidance then steers the reference, which the vehicle follows;
+    predicting from the measured (delayed) states instead fed the vehicle's delay back into the
+    law through the push (measured: paper_flight on ardupilot 0 -> 11 violations, field_lawnmower
+    on px4 0 -> 17) and did not keep the vehicles further apart.
 
     The rows (states P, Q; ids, groups) are also pushed off the other vehicles (states Pn, Qn;
     ids idn, groups grpn; a row may be among them, it is skipped by id; ``delta_all`` every
@@ -163,18 +171,18 @@ def command_kernel(
     active = np.zeros((n, m), dtype=np.bool_)
     u_av[:] = 0.0
     if m > 0 and avoid_form == AVOID_BOUNDED:
-        ua, active = repulsion_kernel(P, Q, P_ob, Q_ob, radius, K3, ac)
+        ua, active = repulsion_kernel(Pa, Qa, P_ob, Q_ob, radius, K3, ac)
         u_av[:] = ua
         u = u + ua
     elif m > 0 and avoid_form == AVOID_PRINTED:
         xi2 = np.minimum(np.maximum(terms[4], -0.999999), 0.999999)
         mu2 = 2.0 / (rho2 * (1.0 - xi2 * xi2))
-        ua, active = printed_avoidance_kernel(P, Q, P_ob, Q_ob, radius, K3, ac, terms[5], mu2,
+        ua, active = printed_avoidance_kernel(Pa, Qa, P_ob, Q_ob, radius, K3, ac, terms[5], mu2,
                                               a_printed)
         u_av[:] = ua
         u = u + ua
     if vc[0] > 0.5 and avoid_form != AVOID_NONE:
-        uv, _cnt = vehicle_repulsion_kernel(P, Q, ids, grp, Pn, Qn, idn, grpn, K3, vc, delta,
+        uv, _cnt = vehicle_repulsion_kernel(Pa, Qa, ids, grp, Pn, Qn, idn, grpn, K3, vc, delta,
                                             delta_all)
         # The envelope wins: on an axis where this vehicle's own |xi1| or |xi2| is past
         # VEHICLE_FADE the push fades linearly to 0 at the envelope's edge (docs/separation.md).
@@ -194,17 +202,18 @@ def law_kernel(
     P: NDArray, Q: NDArray, delta: NDArray, gamma: NDArray, rho1: NDArray, rho2: NDArray,
     K1: NDArray, K2: NDArray, v_max: float, feedforward: bool, a_max: float, avoid_form: int,
     K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, a_printed: float,
-    terms: NDArray, u_av: NDArray, ids: NDArray, grp: NDArray, vc: NDArray,
+    terms: NDArray, u_av: NDArray, ids: NDArray, grp: NDArray, vc: NDArray, Pa: NDArray,
+    Qa: NDArray,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
     """One tick of the whole law for all agents: advance the filters (12)-(14') over the
     sub-steps in ``ref`` (none: no advance), then :func:`command_kernel` (every vehicle sees
-    every other of its group)."""
+    every other of its group; ``Pa``, ``Qa`` the measured states avoidance predicts from)."""
     if ref.shape[0] > 0:
         nb = neighbour_sums(F, idx, w)
         filter_substeps(F, nb, D, b, ref, Fb, fc, hf)
     return command_kernel(P, Q, F[0], F[1], delta, gamma, rho1, rho2, K1, K2, v_max,
                           feedforward, a_max, avoid_form, K3, ac, P_ob, Q_ob, radius, a_printed,
-                          terms, u_av, ids, grp, P, Q, ids, grp, vc, delta)
+                          terms, u_av, ids, grp, Pa, Qa, ids, grp, vc, delta, Pa, Qa)
 
 
 class LawArrays:
@@ -344,7 +353,7 @@ class FormationLaw:
         u, norm, sat, nonf, active = choose(law_kernel, n)(
             F, a.idx, a.w, a.D, a.b, ref, a.Fb, a.fc, hf, P, Q, a.delta, a.gamma, rho1, rho2,
             a.K1, a.K2, a.v_max, a.feedforward, a.a_max, a.avoid_form, a.K3, a.ac,
-            P_ob, Q_ob, radius, a.a_printed, terms, u_av, a.ids, a.groups, a.vc_for(n, True),
+            P_ob, Q_ob, radius, a.a_printed, terms, u_av, a.ids, a.groups, a.vc_for(n, True), P, Q,
         )
         if ref.shape[0]:
             self.t_filter = t
@@ -376,7 +385,7 @@ class FormationLaw:
 
     def command_rows(
         self, t: float, rows: NDArray[np.int64], P: NDArray[np.float64], Q: NDArray[np.float64],
-        obstacles: Obstacles | None = None,
+        obstacles: Obstacles | None = None, measured: tuple[NDArray, NDArray] | None = None,
     ) -> LawOutput:
         """(15)-(19) for the vehicles ``rows`` only, on their states (len(rows), 3), with the
         filters as they are (see :meth:`advance`). Each row's command depends only on its own
@@ -399,15 +408,19 @@ class FormationLaw:
         q2 = F[1][rows]
         Pr = np.ascontiguousarray(P, dtype=float)
         Qr = np.ascontiguousarray(Q, dtype=float)
+        # avoidance predicts from the measured states (``measured``: when the law tracks a
+        # reference instead, gcs_ptpf.core.setpoint); the other vehicles are known by those too
+        Pm, Qm = (Pr, Qr) if measured is None else (np.ascontiguousarray(measured[0], dtype=float),
+                                                    np.ascontiguousarray(measured[1], dtype=float))
         self._roll(t)
-        self.known_P[rows] = Pr
-        self.known_Q[rows] = Qr
+        self.known_P[rows] = Pm
+        self.known_Q[rows] = Qm
         nk = max(k, self.known_P.shape[0])
         u, norm, sat, nonf, active = choose(command_kernel, nk)(
             Pr, Qr, q1, q2,
             a.delta[rows], a.gamma[rows], rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward, a.a_max,
             a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av, a.ids[rows], a.groups[rows],
-            self.prev_P, self.prev_Q, a.ids, a.groups, a.vc_for(nk), a.delta,
+            self.prev_P, self.prev_Q, a.ids, a.groups, a.vc_for(nk), a.delta, Pm, Qm,
         )
         return LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
 
@@ -481,7 +494,8 @@ class AgentLaw:
             q1, q2, self.delta, self.gamma, rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward,
             a.a_max, a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av,
             a.ids[self.index : self.index + 1], a.groups[self.index : self.index + 1], Pn, Qn, idn,
-            a.groups[idn], a.vc_for(1), a.delta,
+            a.groups[idn], a.vc_for(1), a.delta, np.asarray(P, dtype=float).reshape(1, 3),
+            np.asarray(Q, dtype=float).reshape(1, 3),
         )
         out = LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
         return out, m

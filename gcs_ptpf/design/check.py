@@ -332,10 +332,15 @@ def check_mission(
             f"{v['settled_within_rho_inf']}, saturated after settling: "
             f"{_pct(m.get('saturated_fraction'))} (on {_response_text(mission.vehicles.response)},"
             f" {mission.flight.setpoint} setpoints)", sim))
+        # The vehicle pushes are a separately bounded term (avoidance.vehicle_cap) that the
+        # saturation may clip by design; the law's own command must fit a_max.
+        av = law.avoidance
+        push = av.vehicle_cap if av is not None and av.vehicles else 0.0
         findings.append(Finding(
-            "predicted peak command", raw_peak <= p.a_max * 1.0001,
+            "predicted peak command", raw_peak <= (p.a_max + push) * 1.0001,
             f"peak |u| before saturation in the simulated flight = {raw_peak:.2f} m/s^2 against "
-            f"a_max = {p.a_max:g} ({sim['saturated_samples']} saturated samples)", {"peak": raw_peak}))
+            f"a_max = {p.a_max:g}" + (f" + the vehicle push bound {push:g}" if push else "")
+            + f" ({sim['saturated_samples']} saturated samples)", {"peak": raw_peak}))
         findings.append(predicted_separation(mission, m))
         if figure is not None and res.trajectory is not None:
             from gcs_ptpf.figures import vehicle_separation

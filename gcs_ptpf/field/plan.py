@@ -309,7 +309,8 @@ def plan_mission(field_path: str | Path, swath: float, vehicles: int, *, height:
         doc["topology"] = _topology(vehicles, tpl)
     doc["spray"] = {
         "swath_m": float(swath), "min_height": round(0.5 * height, 3),
-        "pass_bearing": round(plan.bearing_deg, 3), "command": "servo",
+        "pass_bearing": round(plan.bearing_deg, 3), "edge_reach": round(0.25 * swath, 3),
+        "hole_clearance": round(0.5 * swath + 0.2, 3), "command": "servo",
         "channel": 9, "pwm_on": 1900, "pwm_off": 1100,
         "area": [{"exterior": _ring(p.exterior.coords),
                   "holes": [_ring(h.coords) for h in p.interiors]} for p in field.geoms],

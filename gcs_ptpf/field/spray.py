@@ -3,8 +3,9 @@
 Spray state of a vehicle at a sample: **on** when its swath centre (its position, x and y) is
 inside the *spray zone* and it is at or above ``min_height``; off otherwise (climbing, turning in
 the headland, crossing a concave notch, near a hole). The spray zone is the field grown by
-``edge_reach`` across the passes (the boom still reaches the field: no unsprayed band along an
-edge parallel to the passes) minus its holes grown by the boom's reach: a hole (trees, a
+``edge_reach`` across the passes (W/4: a vehicle sprays while at least a quarter of its boom is
+over the field, so along an edge parallel to the passes the band left unsprayed is at most W/4
+wide and the spray beyond it at most 3W/4) minus its holes grown by the boom's reach: a hole (trees, a
 building) is never under the boom. With
 ``pass_bearing`` (the passes' compass bearing; the planner writes it) a hole grows by
 ``hole_clearance`` (default W/2 + 0.2 m) to each side *across* the passes only (the Minkowski sum
@@ -19,8 +20,8 @@ swath_m = 6.0                 # swath width of one vehicle (m)
 min_height = 1.5              # m: no spraying below (take-off, landing)
 pass_bearing = 73.0           # deg: direction of the passes (the boom lies across it)
 hole_clearance = 3.2          # m: default swath_m / 2 + 0.2
-edge_reach = 3.0              # m: with pass_bearing, default swath_m / 2 (spray while any of the
-                              # boom is over the field); without, 0 (swath centre inside)
+edge_reach = 1.5              # m: with pass_bearing, default swath_m / 4 (spray while at least a
+                              # quarter of the boom is over the field); without, 0 (centre inside)
 command = "servo"             # "servo": MAV_CMD_DO_SET_SERVO (183); "relay": DO_SET_RELAY (181)
 channel = 9                   # servo output (AUX1 on PX4 = 9 with 8 main outputs) / relay number
 pwm_on = 1900
@@ -81,7 +82,7 @@ def parse_spray(sec: Section) -> SpraySpec:
     min_height = sec.number("min_height", 1.0)
     bearing = sec.number("pass_bearing", None) if sec.has("pass_bearing") else None
     clearance = sec.number("hole_clearance", 0.5 * swath + 0.2, ge=0)
-    edge_reach = sec.number("edge_reach", 0.5 * swath if bearing is not None else 0.0, ge=0)
+    edge_reach = sec.number("edge_reach", 0.25 * swath if bearing is not None else 0.0, ge=0)
     command = sec.string("command", "servo", ("servo", "relay"))
     channel = sec.integer("channel", 9, minimum=0, maximum=255)
     pwm_on = sec.integer("pwm_on", 1900, minimum=0, maximum=65535)
@@ -185,8 +186,12 @@ class SprayDriver:
         self.count = count
         self.sent = 0
 
-    def update(self, links: list[CommandLink], positions: ArrayLike) -> NDArray[np.bool_]:
+    def update(self, links: list[CommandLink], positions: ArrayLike,
+               active: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
+        """``active`` (N,): vehicles out of the loop (lost, on hold) are switched off."""
         now = spray_state(self.spec, positions)
+        if active is not None:
+            now = now & np.asarray(active, dtype=bool)
         for i, link in enumerate(links):
             if self.state is None or bool(now[i]) != bool(self.state[i]):
                 link.send_command(*spray_params(self.spec, bool(now[i])))

@@ -154,6 +154,11 @@ class LiveRunner:
         self.latest = LatestStates(len(links))
         self.shaper = SetpointShaper(mission, len(links), self.h)
         self.param_session: ParamSession | None = None
+        self.spray = None
+        if mission.spray is not None:
+            from gcs_ptpf.field.spray import SprayDriver
+
+            self.spray = SprayDriver(mission.spray, len(links))
         for i, link in enumerate(links):
             if link.local is not None:  # read before the runner existed
                 self.latest.update(i, link.local)
@@ -554,6 +559,8 @@ class LiveRunner:
                     break
             out, P, Q, seen, arrivals = self._dispatch(law, t_k, close, seen, obstacles, timeout,
                                                        fence_lo, fence_hi)
+            if self.spray is not None:  # a field job: each sprayer on over the field only
+                self.spray.update(self.links, P, self._active)
             if self.stopped() and not arrivals:
                 break
             self._lock_phase(self._phase_error(close, arrivals))
@@ -844,6 +851,8 @@ class LiveRunner:
 
     def shutdown(self, land: bool) -> None:
         """Every vehicle to its stop mode (and LAND if asked), with ACKs; never raises."""
+        if self.spray is not None:
+            self.spray.stop(self.links)  # sprayers off first, whatever ends the flight
         now = time.monotonic()
         for s, hl in zip(self.sessions, self.health, strict=True):
             if not s.stopping or hl.active:

@@ -108,7 +108,7 @@ def run_ticks(
         u, norm, sat, nonf, active = law_kernel(
             F, idx, w, D, b, ref, Fb, fc, hf, PL, QL, delta, gamma, rho1_tab[j], rho2_tab[j],
             K1, K2, v_max, feedforward, a_max, avoid_form, K3, ac, obs_tab[j], Q_ob, radius,
-            a_printed, terms, u_av, v_ids, v_grp, vc)
+            a_printed, terms, u_av, v_ids, v_grp, vc, PL, QL)
         if shaped:
             commit_kernel(mode, u, u_prev, jerk_step, Pr, Vr, hc, ring, setp)
         else:

@@ -204,7 +204,8 @@ def test_nan_position_without_clamp_zeroes_only_the_bad_axis(paper_mission) -> N
 @settings(max_examples=60, deadline=None)
 @given(scale=st.floats(0.0, 200.0), seed=st.integers(0, 10_000))
 def test_law_command_never_exceeds_a_max(flight_mission, scale: float, seed: int) -> None:
-    cfg = flight_mission.law  # a_max = 10, v_max = 2.5, birds
+    cfg = flight_mission.law  # a_max = 5.5, v_max = 2.5, birds
+    a_max = cfg.controller.a_max
     law = FormationLaw(cfg)
     law.start(0.0)
     rng = np.random.default_rng(seed)
@@ -213,13 +214,13 @@ def test_law_command_never_exceeds_a_max(flight_mission, scale: float, seed: int
     Q = cfg.gamma + scale * rng.normal(size=(6, 3))
     out = law.step(t, P, Q, flight_mission.obstacles.at(t))
     norms = np.linalg.norm(out.u, axis=1)
-    assert np.all(norms <= 10.0 * (1 + 1e-12))
+    assert np.all(norms <= a_max * (1 + 1e-12))
     raw = out.terms.u_track + out.u_avoid
     np.testing.assert_allclose(out.raw_norm, np.linalg.norm(raw, axis=1), rtol=1e-12)
-    np.testing.assert_array_equal(out.saturated, out.raw_norm > 10.0)
+    np.testing.assert_array_equal(out.saturated, out.raw_norm > a_max)
     ok = out.raw_norm > 0
     np.testing.assert_allclose(out.u[ok] * out.raw_norm[ok, None],
-                               raw[ok] * np.minimum(out.raw_norm[ok], 10.0)[:, None], rtol=1e-9,
+                               raw[ok] * np.minimum(out.raw_norm[ok], a_max)[:, None], rtol=1e-9,
                                atol=1e-9)
     assert np.all(np.linalg.norm(out.terms.v, axis=1) <= 2.5 * (1 + 1e-12))
 

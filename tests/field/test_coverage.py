@@ -136,3 +136,19 @@ def test_spray_driver_sends_do_set_servo_on_changes_only():
     link = FakeLink()
     SprayDriver(relay, 1).update([link], [[5, 5, 3]])
     assert link.sent == [(MAV_CMD_DO_SET_RELAY, (0.0, 1.0, 0, 0, 0, 0, 0))]
+
+
+def test_a_run_over_a_field_adds_the_metrics_and_the_spray_state(tmp_path):
+    from types import SimpleNamespace
+
+    from gcs_ptpf.field.report import add_field_outputs
+
+    spec = _spec([(0, 0), (100, 0), (100, 20), (0, 20)], pass_bearing=90.0)
+    P = _pass(-10, 110, 10.0)
+    traj = SimpleNamespace(P=P, t=np.arange(len(P)) * 0.02, spray=None)
+    mission = SimpleNamespace(spray=spec, name="t", reference=None)
+    metrics: dict = {}
+    add_field_outputs(mission, metrics, traj, tmp_path, figures=False)
+    assert traj.spray.shape == (len(P), 1) and traj.spray.any() and not traj.spray.all()
+    assert metrics["coverage"] == pytest.approx(0.3, abs=0.002)  # switched at the field's ends
+    assert set(metrics) >= {"coverage", "overlap", "off_field_m2", "largest_gap_m2", "spray"}
