@@ -642,7 +642,25 @@ def accelerations(traj: Trajectory, *, a_max: float = math.inf, title: str = "")
         axes[3].axhline(a_max, **LIMIT_STYLE)
         extra.append((_line(LIMIT_STYLE), f"a_max = {a_max:g} m/s²"))
     peak = float(np.max(norm[np.isfinite(norm)], initial=0.0))
-    axes[3].set_title(f"peak |u| = {peak:.2f} m/s²", fontsize=10)
+    note = f"peak |u| = {peak:.2f} m/s²"
+    if math.isfinite(a_max):
+        # oscillation (metrics' saturated_fraction): after the last settling time, the ticks
+        # where some vehicle's |u| >= 0.95 a_max are shaded; a limit cycle shows as a solid band
+        axes[3].axhline(0.95 * a_max, **{**LIMIT_STYLE, "alpha": 0.5})
+        settle = float(np.max(traj.settling_time)) if traj.settling_time is not None else math.inf
+        after = tr.t >= settle
+        sat = after & (norm >= 0.95 * a_max).any(axis=1)
+        if after.any():
+            share = float((norm[after] >= 0.95 * a_max).mean())
+            note += f"; saturated after settling {100 * share:.1f} % of vehicle-ticks"
+            axes[3].axvline(settle, color="0.5", lw=0.8, ls=":")
+        if sat.any():
+            for ax in axes:
+                ax.fill_between(tr.t, 0, 1, where=sat, transform=ax.get_xaxis_transform(),
+                                color="tab:red", alpha=0.15, lw=0)
+            extra.append((_line({"color": "tab:red", "alpha": 0.3, "lw": 6}),
+                          "saturated after settling (|u| >= 0.95 a_max)"))
+    axes[3].set_title(note, fontsize=10)
     _grid(axes)
     _time_axis(axes[-1])
     _legend(fig, extra, plan)

@@ -82,16 +82,23 @@ def step_kernel(
     y0 = P[:, 1].copy()
     hold_kernel(P, Q, A, u, dt, tau, d * (0.5 * dt * dt), d * dt)
     if ground:
-        below = P[:, 2] <= 0.0
-        if below.any():
-            P[:, 2] = np.where(below, 0.0, P[:, 2])
-            resting = below & (A[:, 2] + d[:, 2] <= 0.0)
-            # Resting: friction holds it where it was (no creep under a horizontal push).
-            P[:, 0] = np.where(resting, x0, P[:, 0])
-            P[:, 1] = np.where(resting, y0, P[:, 1])
-            for k in range(3):
-                Q[:, k] = np.where(resting, 0.0, Q[:, k])
-            Q[:, 2] = np.where(below, np.maximum(Q[:, 2], 0.0), Q[:, 2])
+        ground_contact(P, Q, A, d, x0, y0)
+
+
+@kernel
+def ground_contact(P: NDArray, Q: NDArray, A: NDArray, d: NDArray, x0: NDArray, y0: NDArray) -> None:
+    """After a step from horizontal positions ``x0``, ``y0``: no motion below z = 0; resting
+    (net vertical push ``A_z + d_z <= 0`` on the ground) stops all motion, in place."""
+    below = P[:, 2] <= 0.0
+    if below.any():
+        P[:, 2] = np.where(below, 0.0, P[:, 2])
+        resting = below & (A[:, 2] + d[:, 2] <= 0.0)
+        # Resting: friction holds it where it was (no creep under a horizontal push).
+        P[:, 0] = np.where(resting, x0, P[:, 0])
+        P[:, 1] = np.where(resting, y0, P[:, 1])
+        for k in range(3):
+            Q[:, k] = np.where(resting, 0.0, Q[:, k])
+        Q[:, 2] = np.where(below, np.maximum(Q[:, 2], 0.0), Q[:, 2])
 
 
 @kernel
@@ -253,15 +260,7 @@ def respond_kernel(
     P += Q * h + acc * (0.5 * h * h)
     Q += acc * h
     if ground:
-        below = P[:, 2] <= 0.0
-        if below.any():
-            P[:, 2] = np.where(below, 0.0, P[:, 2])
-            resting = below & (A[:, 2] + d[:, 2] <= 0.0)
-            P[:, 0] = np.where(resting, x0, P[:, 0])
-            P[:, 1] = np.where(resting, y0, P[:, 1])
-            for k in range(3):
-                Q[:, k] = np.where(resting, 0.0, Q[:, k])
-            Q[:, 2] = np.where(below, np.maximum(Q[:, 2], 0.0), Q[:, 2])
+        ground_contact(P, Q, A, d, x0, y0)
 
 
 class ResponsePlant:

@@ -356,17 +356,14 @@ def test_paper_flight_keeps_separation() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="needs the mission changes of docs/separation.md "
-                   "(spawn.min_spacing, spawn.assign, T_y = T_z = 16 s) and holds on the "
-                   "a_max = 10 design; on the retuned a_max = 5.5, K3 = 6 design 11/100 runs end "
-                   "below 1.5 m (none below 2 radius)")
+@pytest.mark.xfail(strict=False, reason="issue 10 open: on the shipped design (a_max 5.5, PX4's "
+                   "response, position setpoints) ~11 % of random starts dip below 1.5 m (109 of "
+                   "1000, min 1.05 m), none below 2 radius; the a_max = 10 accel design held 1000/1000")
 def test_paper_flight_monte_carlo_keeps_separation() -> None:
     import tomllib
 
     data = tomllib.loads((ROOT / "mission_configs" / "paper_flight.toml").read_text())
-    data["vehicles"]["spawn"].update({"min_spacing": 1.5, "assign": "nearest"})
-    data["envelope"]["position"]["settling_time"] = [24.0, 16.0, 16.0]
-    mission = parse_mission(data, source="paper_flight, separation-ready")
+    mission = parse_mission(data, source="paper_flight")
     m = simulate_batch(mission, 100).metrics
     assert m["runs_with_violations"] == 0 and m["violations"] == 0
     assert m["runs_with_collisions"] == 0

@@ -19,9 +19,10 @@ from gcs_ptpf.vehicle_options import with_response
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
 
-def on(name: str, autopilot: str) -> Mission:
+def on(name: str, autopilot: str, duration: float | None = None) -> Mission:
     """A shipped mission declared for ``autopilot``'s response (what `run` would check)."""
-    return with_response(load_mission(ROOT / "mission_configs" / f"{name}.toml"), profile(autopilot))
+    m = with_response(load_mission(ROOT / "mission_configs" / f"{name}.toml"), profile(autopilot))
+    return m if duration is None else replace(m, duration=duration)
 
 
 def fly_on(mission: Mission, autopilot: str) -> dict[str, Any]:
@@ -32,10 +33,16 @@ def fly_on(mission: Mission, autopilot: str) -> dict[str, Any]:
     return f.truth
 
 
-@pytest.mark.parametrize("name", ["paper_flight", "field_lawnmower"])
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_shipped_mission_holds_on_the_mock_autopilot(name: str, autopilot: str) -> None:
-    m = fly_on(on(name, autopilot), autopilot)
+#: field_lawnmower is flown to 45 s of its 85: take-off, the first pass, the turn and the bird
+#: dodge (35-42 s), the hardest part for ArduCopter's jerk-limited response; settled by 15 s
+CASES = [("paper_flight", "px4", None), ("paper_flight", "ardupilot", None),
+         ("field_lawnmower", "px4", 45.0), ("field_lawnmower", "ardupilot", 45.0)]
+
+
+@pytest.mark.parametrize(("name", "autopilot", "duration"), CASES)
+def test_shipped_mission_holds_on_the_mock_autopilot(name: str, autopilot: str,
+                                                     duration: float | None) -> None:
+    m = fly_on(on(name, autopilot, duration), autopilot)
     v = m["verdict"]
     assert m["violations"] == 0, (m["violations"], m["max_xi1"], m["max_xi2"])
     assert m["max_xi1"] < 1 and m["max_xi2"] < 1
@@ -45,7 +52,7 @@ def test_shipped_mission_holds_on_the_mock_autopilot(name: str, autopilot: str) 
 
 
 def test_negative_control_accel_setpoints_oscillate_on_the_mock_px4() -> None:
-    mission = on("paper_flight", "px4")
+    mission = on("paper_flight", "px4", duration=30.0)  # the cycle sets in once Y/Z settle (16 s)
     mission = replace(mission, flight=replace(mission.flight, setpoint="accel"))
     m = fly_on(mission, "px4")
     assert m["violations"] > 0
