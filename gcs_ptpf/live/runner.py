@@ -745,8 +745,13 @@ class LiveRunner:
     def _record(self, rec: TrajectoryRecorder, t: float, P: NDArray, Q: NDArray, out: LawOutput,
                 P_d: NDArray, obs: Obstacles | None) -> None:
         m = self.mission.obstacles.count
-        rec.append(t, P=P, Q=Q, u=out.u, q1=out.q1, v=out.terms.v, xi1=out.terms.xi1,
-                   xi2=out.terms.xi2, u_avoid=out.u_avoid, rho1=out.rho1, rho2=out.rho2, P_d=P_d,
+        # xi of the states recorded (15), as the metrics judge them: in the reference setpoint
+        # modes the law's own xi (out.terms) is the reference's, not the vehicle's
+        law = self.mission.law
+        xi1 = (P - out.q1 - law.delta) / out.rho1
+        xi2 = (Q - out.terms.v - law.gamma) / out.rho2
+        rec.append(t, P=P, Q=Q, u=out.u, q1=out.q1, v=out.terms.v, xi1=xi1,
+                   xi2=xi2, u_avoid=out.u_avoid, rho1=out.rho1, rho2=out.rho2, P_d=P_d,
                    obstacles=obs.position[:m] if obs is not None else np.zeros((m, 3)),
                    avoid_active=out.avoid_active[:, :m])
 

@@ -132,8 +132,10 @@ def run_ticks(
             rec_vec[r, 2] = u
             rec_vec[r, 3] = F[0]
             rec_vec[r, 4] = terms[2]
-            rec_vec[r, 5] = terms[1]
-            rec_vec[r, 6] = terms[4]
+            # xi of the true states (15), as metrics_kernel judges them (in the reference
+            # setpoint modes the law's terms[1], terms[4] are the reference's)
+            rec_vec[r, 5] = (P - F[0] - delta) / rho1_tab[j]
+            rec_vec[r, 6] = (Q - terms[2] - gamma) / rho2_tab[j]
             rec_vec[r, 7] = u_av
             rec_env[r, 0] = rho1_tab[j]
             rec_env[r, 1] = rho2_tab[j]
