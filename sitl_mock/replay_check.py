@@ -1,7 +1,7 @@
 """Replay a recorded step-and-chirp flight through the mock's own vehicle model, offline.
 
 The shared logs (``px4_sih_accel_steps.tlog``, ``arducopter_default_accel_steps.tlog``; see
-``tests/data/README.md`` or ``/work/shared/data/tlogs/README.md``) hold every acceleration-only
+``tests/data/README.md`` or ``../shared/data/tlogs/README.md``) hold every acceleration-only
 SET_POSITION_TARGET_LOCAL_NED (mask 3135) a ground station sent to a real PX4 SIH / ArduCopter
 SITL vehicle, and the vehicle's LOCAL_POSITION_NED. :func:`replay` feeds the same setpoints, at
 the times they were sent, into exactly what a mock vehicle runs (one
@@ -41,7 +41,7 @@ from sitl_mock.dynamics import VehicleDynamics
 from sitl_mock.response import ResponseProfile, load_profile
 
 ROOT = Path(__file__).resolve().parent.parent
-LOG_DIRS = (ROOT / "tests" / "data", Path("/work/shared/data/tlogs"))
+LOG_DIRS = (ROOT / "tests" / "data", ROOT.parent / "shared" / "data" / "tlogs")  # the copy, then ../shared
 LOGS = {"px4": "px4_sih_accel_steps.tlog", "ardupilot": "arducopter_default_accel_steps.tlog"}
 AXES = ("north", "east", "down")
 #: Longest open-loop stretch of a replay, s (see :func:`replay`).

@@ -46,6 +46,8 @@ def test_prediction_is_exact_for_a_pure_delay() -> None:
         for s in range(20):
             plant.step(sp, 0, 10.0 + k * h + s * hp)
     shift = round(dead / h)
+    # negative control: without the prediction the law would see a different (older) state
+    assert max(float(np.abs(states[k][0] - states[k + shift][0]).max()) for k in range(5, 40 - shift)) > 1e-3
     for k in range(5, 40 - shift):
         assert np.allclose(preds[k][0], states[k + shift][0], atol=1e-9)
         assert np.allclose(preds[k][1], states[k + shift][1], atol=1e-9)
