@@ -48,6 +48,7 @@ import ast
 import cProfile
 import datetime
 import io
+import os
 import platform
 import pstats
 import subprocess
@@ -108,8 +109,7 @@ def line_mission(n: int, duration: float, rate: float = 50.0) -> Any:
     start on the ground under their slots (small initial errors), chain topology, no obstacles."""
     from gcs_ptpf.mission import parse_mission
 
-    if n > 255:
-        raise SystemExit("at most 255 vehicles (MAVLink system ids)")
+    # past 255 vehicles the system ids repeat, one vehicle per link (docs/missions.md)
     doc = {
         "mission": {"name": f"line{n}", "duration": duration},
         "reference": {"kind": "line", "start": [0.0, 0.0, 3.0], "velocity": [0.0, 1.0, 0.0]},
@@ -169,7 +169,8 @@ def load_runner(path: str | None) -> Any:
 
 
 def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool = True,
-            baseline: str | None = None) -> dict[str, Any]:
+            baseline: str | None = None, rate: float = 50.0, physics_rate: float | None = None
+            ) -> dict[str, Any]:
     from pymavlink import mavutil
 
     from gcs_ptpf.live.command import open_links
@@ -178,7 +179,7 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
     from sitl_mock.process import MockProcess
 
     LiveRunner = load_runner(baseline)
-    mission = line_mission(n, duration)
+    mission = line_mission(n, duration, rate)
     sink = subprocess.Popen([sys.executable, "-c", SINK, str(n)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True)
     assert sink.stdout is not None
@@ -246,7 +247,10 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
     probe = subprocess.Popen([sys.executable, "-c", PROBE], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                              text=True)
     try:
-        with MockProcess(mission=mission, speedup=speedup, telemetry_rate=mission.flight.rate) as mp:
+        mock_kw: dict[str, Any] = {"physics_rate": physics_rate} if physics_rate else {}
+        cpu0 = os.times()
+        with MockProcess(mission=mission, speedup=speedup, telemetry_rate=mission.flight.rate,
+                         start_timeout=300.0, **mock_kw) as mp:
             eps = {s.number: f"udpin:127.0.0.1:{mp.send_port(i)}"
                    for i, s in enumerate(mission.vehicles.specs)}
             links = open_links(mission, writer.write if writer is not None else None, eps)
@@ -263,6 +267,7 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
                 for link in links:
                     link.close()
         mock_final = mp.final
+        cpu1 = os.times()
     finally:
         out, _ = probe.communicate("x\n", timeout=30)
         for c in floor_conns:
@@ -304,7 +309,11 @@ def run_one(n: int, duration: float, speedup: float, profile: bool, tlog: bool =
         "stalled_ticks": int(stalled.sum()),
         "stalls": {"count": len(in_flight), "total_ms": float(freeze.sum() * 1e3),
                    "max_ms": float(freeze.max() * 1e3) if len(in_flight) else 0.0},
-        "mock": mock_final, "violations": result.metrics["violations"],
+        "mock": mock_final, "violations": result.metrics["violations"], "rate": rate,
+        # CPU s of this process (the ground station; sink and probe are children not waited
+        # for here) over the whole run, start-up included: a share of one core per wall s
+        "gcs_cpu_s": (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system),
+        "wall_s": cpu1.elapsed - cpu0.elapsed,
         "grid_shift_ms": float(getattr(runner, "_phase", 0.0) * 1e3),
         "raw": {"tick_start": ts, "tick_end": te, "oldest": oldest, "latency": lat, "stalls": stalls,
                 "stalled": stalled},
@@ -323,7 +332,7 @@ def table(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
 
     head = (f"Machine: {machine()}; {datetime.date.today().isoformat()}; Python {platform.python_version()}; "
             f"control core {backend(6)}; mock in a child process at {args.speedup:g}x; "
-            f"{args.duration:g} s of mission at 50 Hz per N; two-way .tlog "
+            f"{args.duration:g} s of mission at {args.rate:g} Hz per N; two-way .tlog "
             f"{'off' if args.no_tlog else 'recorded (as gcs-ptpf run does)'}; "
             f"floor every {FLOOR_EVERY} ticks. "
             + (f"Runner: {args.baseline}. " if args.baseline else "")
@@ -356,6 +365,9 @@ def main() -> int:
     p.add_argument("--counts", default="6,50,200", help="vehicle counts (comma separated)")
     p.add_argument("--duration", type=float, default=12.0, help="mission seconds per count")
     p.add_argument("--speedup", type=float, default=1.0)
+    p.add_argument("--rate", type=float, default=50.0, help="control and telemetry rate, Hz")
+    p.add_argument("--physics-rate", type=float, default=None,
+                   help="the mock's physics rate, Hz (default the mock's, 1 kHz)")
     p.add_argument("--profile", action="store_true", help="cProfile the ground station (top 25)")
     p.add_argument("--baseline", metavar="RUNNER_PY",
                    help="fly with the LiveRunner of another runner.py (e.g. the previous version, from "
@@ -367,10 +379,13 @@ def main() -> int:
     for n in (int(x) for x in args.counts.split(",")):
         print(f"N = {n} ...", file=sys.stderr, flush=True)
         r = run_one(n, args.duration, args.speedup, args.profile, tlog=not args.no_tlog,
-                    baseline=args.baseline)
+                    baseline=args.baseline, rate=args.rate, physics_rate=args.physics_rate)
         rows.append(r)
         print(f"  mock: {r['mock']}; violations (telemetry) {r['violations']}; tick grid shifted "
-              f"{r['grid_shift_ms']:.1f} ms (telemetry phase lock)", file=sys.stderr)
+              f"{r['grid_shift_ms']:.1f} ms (telemetry phase lock); ground station CPU "
+              f"{r['gcs_cpu_s']:.1f} s in {r['wall_s']:.1f} s wall; missed ticks {r['missed']} of "
+              f"{r['ticks'] + r['missed']} ({100 * r['missed'] / max(1, r['ticks'] + r['missed']):.1f} %); "
+              f"load {os.getloadavg()[0]:.1f}", file=sys.stderr)
         if "profile" in r:
             print(r["profile"], file=sys.stderr)
     print(table(rows, args))

@@ -19,6 +19,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tune": ("gcs_ptpf.design.tune_command", "propose flyable gains/envelopes for a rate and a_max"),
     "run": ("gcs_ptpf.live.command", "fly a mission over MAVLink (PX4 offboard / ArduPilot guided)"),
     "demo": ("gcs_ptpf.live.demo", "fly the flyable paper mission against bundled mock vehicles"),
+    "agent": ("gcs_ptpf.agent.command", "fly one vehicle of a distributed swarm (its law over zenoh)"),
+    "swarm": ("gcs_ptpf.agent.swarm", "start one agent per vehicle on this machine; one report"),
     "replay": ("gcs_ptpf.replay", "re-run the controller on a .tlog, or summarise it"),
     "playback": ("gcs_ptpf.tlog.playback", "serve a .tlog's telemetry on UDP as if live"),
     "identify": ("gcs_ptpf.identify_command", "fit each vehicle's response to acceleration setpoints"),

@@ -8,9 +8,10 @@ gain must not silently fall back to a default).
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -19,6 +20,8 @@ from numpy.typing import NDArray
 from gcs_ptpf.errors import MissionError
 
 _MISSING = object()
+#: the default of a required key (no default): ``default_of`` returns it
+REQUIRED = _MISSING
 
 #: how alike an unknown key and a known one must be to suggest the known one (difflib ratio)
 SIMILAR = 0.75
@@ -169,3 +172,109 @@ class Section:
             items.append(f"{k!r} (did you mean {guess!r}?)" if guess else repr(k))
         label = "unknown field" if len(unknown) == 1 else "unknown field(s)"
         raise MissionError(f"{self.source}: {self.path or 'top level'}: {label} " + ", ".join(items))
+
+
+# --- tables described by dataclasses ------------------------------------------------------------
+#
+# A mission table is read from the dataclass that holds it: each init field is a key of the same
+# name, its annotation gives the TOML type, its default is the mission default, and its
+# ``metadata`` the checks (``gt``, ``ge``, ``le``, ``allow_inf``, ``choices``, ``minimum``,
+# ``maximum``, ``allow_scalar``), or ``toml=False`` (not a key), ``key`` (another name),
+# ``kind`` (when the annotation does not say), ``derived`` (the default is computed from other
+# fields by the parser; the text is how docs/missions.md states it). One place for a field and
+# its default: the dataclass (docs/missions.md, "Adding a field").
+
+#: annotation -> accessor kind
+_UNSET = object()
+_KINDS = {"float": "number", "int": "integer", "str": "string", "bool": "boolean"}
+
+
+def default_of(cls: type, name: str) -> Any:
+    """The default of dataclass field ``name`` (a fresh one from a factory); ``REQUIRED`` if none."""
+    f = _field(cls, name)
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return REQUIRED
+
+
+def _field(cls: type, name: str) -> dataclasses.Field[Any]:
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            return f
+    raise KeyError(f"{cls.__name__} has no field {name!r}")
+
+
+def table_fields(cls: type) -> list[dataclasses.Field[Any]]:
+    """The fields of ``cls`` that are keys of its mission table, in declaration (= read) order."""
+    return [f for f in dataclasses.fields(cls) if f.init and f.metadata.get("toml", True)]
+
+
+def field_key(f: dataclasses.Field[Any]) -> str:
+    return str(f.metadata.get("key", f.name))
+
+
+def field_kind(f: dataclasses.Field[Any]) -> str:
+    """``number``, ``integer``, ``string``, ``boolean``, ``vector`` or the metadata's ``kind``."""
+    if "kind" in f.metadata:
+        return str(f.metadata["kind"])
+    t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if t in _KINDS:
+        return _KINDS[t]
+    if "NDArray" in t or "ArrayLike" in t:
+        return "vector"
+    raise TypeError(f"field {f.name!r}: no TOML kind for annotation {t!r} (give metadata kind=...)")
+
+
+def read_value(sec: Section, f: dataclasses.Field[Any], default: Any) -> Any:
+    """One field's key from ``sec``, checked as its metadata says."""
+    m, key, kind = f.metadata, field_key(f), field_kind(f)
+    if kind == "number":
+        return sec.number(key, default, gt=m.get("gt"), ge=m.get("ge"), le=m.get("le"),
+                          allow_inf=m.get("allow_inf", False))
+    if kind == "integer":
+        return sec.integer(key, default, minimum=m.get("minimum"), maximum=m.get("maximum"))
+    if kind == "string":
+        return sec.string(key, default, m.get("choices"))
+    if kind == "boolean":
+        return sec.boolean(key, default)
+    if kind == "vector":
+        return sec.vector(key, default, gt=m.get("gt"), ge=m.get("ge"),
+                          allow_scalar=m.get("allow_scalar", True), allow_inf=m.get("allow_inf", False))
+    raise TypeError(f"field {f.name!r}: kind {kind!r} is read by the caller, not by read_fields")
+
+
+def read_key(sec: Section, cls: type, name: str, default: Any = _UNSET) -> Any:
+    """Field ``name`` of ``cls`` read from ``sec`` (default: the dataclass's)."""
+    return read_value(sec, _field(cls, name), default_of(cls, name) if default is _UNSET else default)
+
+
+def read_fields(sec: Section, cls: type, defaults: Mapping[str, Any] | None = None,
+                skip: Iterable[str] = ()) -> dict[str, Any]:
+    """``cls``'s table keys read from ``sec`` in field order: name -> value.
+
+    ``defaults`` gives the computed default of each ``derived`` field (a value, or a function of
+    the values read so far). Fields in ``skip``, of a kind the accessors do not know (a
+    sub-table) or keyed in a sub-table (``geofence.min``) are the caller's to read, and so is
+    ``sec.finish()``."""
+    given = dict(defaults or {})
+    skipped = set(skip)
+    out: dict[str, Any] = {}
+    for f in table_fields(cls):
+        if f.name in skipped or field_kind(f) not in _READ_KINDS or "." in field_key(f):
+            continue
+        if f.name in given:
+            default = given[f.name]
+            if callable(default):
+                default = default(out)
+        elif "derived" in f.metadata:
+            raise TypeError(f"{cls.__name__}.{f.name}: a derived default ({f.metadata['derived']}) "
+                            "must be given to read_fields")
+        else:
+            default = default_of(cls, f.name)
+        out[f.name] = read_value(sec, f, default)
+    return out
+
+
+_READ_KINDS = frozenset({"number", "integer", "string", "boolean", "vector"})

@@ -124,22 +124,44 @@ def _finite(a: NDArray[np.float64], fill: float = 0.0) -> NDArray[np.float64]:
     return np.where(np.isfinite(a), a, fill)
 
 
+def _heights(traj: Trajectory) -> NDArray[np.float64]:
+    """(M,) obstacle heights: 0 for a sphere, > 0 for a cylinder (gcs_ptpf.core.obstacles)."""
+    m = traj.obstacles.shape[1] if traj.obstacles.ndim == 3 else 0
+    h = traj.obstacle_heights
+    return np.zeros(m) if h is None else np.asarray(h, dtype=float).reshape(m)
+
+
 def _distances(traj: Trajectory) -> NDArray[np.float64]:
-    """|P_i - P_ob| as (K, N, M), shared by the figures of one :func:`save_all` call."""
+    """Distance of each vehicle to each obstacle's axis segment (a sphere: its centre) as
+    (K, N, M), shared by the figures of one :func:`save_all` call."""
     return _shared("distances", traj, _compute_distances)
 
 
 def _compute_distances(traj: Trajectory) -> NDArray[np.float64]:
     # per obstacle and axis: temporaries stay (K, N) however many obstacles there are
     k, n, m = traj.t.shape[0], traj.count, traj.obstacles.shape[1]
+    heights = _heights(traj)
     d = np.zeros((k, n, m))
     for b in range(m):
         acc = d[:, :, b]
         for c in range(3):
             diff = traj.P[:, :, c] - traj.obstacles[:, None, b, c]
+            if c == 2 and heights[b] > 0:  # a cylinder: to the nearest point of its axis
+                diff = diff - np.clip(diff, 0.0, heights[b])
             acc += diff * diff
         np.sqrt(acc, out=acc)
     return d
+
+
+def _draw_cylinder(ax: Any, base: NDArray[np.float64], radius: float, height: float,
+                   colour: Any) -> None:
+    """A vertical cylinder in a 3D axes: base and top circles and four vertical edges."""
+    a = np.linspace(0.0, 2.0 * np.pi, 33)
+    x, y = base[0] + radius * np.cos(a), base[1] + radius * np.sin(a)
+    for z in (base[2], base[2] + height):
+        ax.plot(x, y, np.full(a.size, z), color=colour, lw=1.2)
+    for q in range(0, 32, 8):
+        ax.plot([x[q], x[q]], [y[q], y[q]], [base[2], base[2] + height], color=colour, lw=1.2)
 
 
 def _thin(traj: Trajectory, max_points: int = MAX_POINTS) -> Trajectory:
@@ -329,8 +351,14 @@ def tracks_3d(traj: Trajectory, *, title: str = "") -> Figure:
         ax.scatter(*tr.P[0, i], color=c, marker="o", s=18, depthshade=False)
     ax.plot(*tr.P_d.T, **REFERENCE_STYLE, **mk)
     extra: list[tuple[Any, str]] = [(_line(REFERENCE_STYLE), "reference P_d")]
+    heights = _heights(tr)
     for b in range(tr.obstacles.shape[1]):
         c = OBSTACLE_COLOURS[b % len(OBSTACLE_COLOURS)]
+        if heights[b] > 0:  # a static cylinder (pole, tree, mast)
+            _draw_cylinder(ax, tr.obstacles[0, b], float(tr.radii[b]), float(heights[b]), c)
+            extra.append((_line({"color": c, "lw": 1.2}),
+                          f"cylinder {b + 1} (R = {tr.radii[b]:.2f} m, h = {heights[b]:.1f} m)"))
+            continue
         ax.plot(*tr.obstacles[:, b].T, color=c, ls=":", lw=1.8, **mk)
         ax.scatter(*tr.obstacles[-1, b], color=c, marker="X", s=40, depthshade=False)
         extra.append((_line({"color": c, "ls": ":", "lw": 1.8, "marker": "X"}),
@@ -339,7 +367,9 @@ def tracks_3d(traj: Trajectory, *, title: str = "") -> Figure:
     ax.set_ylabel("y north (m)")
     ax.set_zlabel("z up (m)")
     # true proportions on x-y, z stretched enough to see the climb and the avoidance dips
-    pts = np.concatenate([tr.P.reshape(-1, 3), tr.P_d, tr.obstacles.reshape(-1, 3)])
+    tops = tr.obstacles[:1] + np.stack([np.zeros_like(heights)] * 2 + [heights], axis=1)
+    pts = np.concatenate([tr.P.reshape(-1, 3), tr.P_d, tr.obstacles.reshape(-1, 3),
+                          tops.reshape(-1, 3)])
     span = np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0) if np.isfinite(pts).any() else np.ones(3)
     span = np.maximum(_finite(span, 1.0), 1e-3)
     ax.set_box_aspect((span[0], span[1], max(span[2], 0.3 * max(span[0], span[1]))), zoom=1.3)
@@ -410,8 +440,9 @@ def top_view(traj: Trajectory, *, snapshots: int = 5, title: str = "") -> Figure
             ax.plot(*exact.P[k, i, :2], marker="*", color=c, ms=9, mec="black", mew=0.5)
             ax.annotate(f"UAV {_numbers(exact)[i]}, {db[k, i]:.2f} m", exact.P[k, i, :2],
                         xytext=(6, -10), textcoords="offset points", fontsize=7, color=c)
+        kind = "cylinder" if _heights(exact)[b] > 0 else "obstacle"
         extra.append((_line({"color": c, "ls": ":", "lw": 1.8, "marker": "X"}),
-                      f"obstacle {b + 1} (R = {exact.radii[b]:.2f} m), X = end"))
+                      f"{kind} {b + 1} (R = {exact.radii[b]:.2f} m), X = end"))
     if m:
         extra.append((Line2D([], [], ls="none", marker="*", color="0.3", mec="black", ms=8),
                       "closest approach (circles: R, R + dis_saf)"))

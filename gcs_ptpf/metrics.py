@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from gcs_ptpf.core.controller import row_norms
 from gcs_ptpf.core.jit import choose, kernel
+from gcs_ptpf.core.obstacles import KINDS, ObstacleArrays, axis_distance
 from gcs_ptpf.core.separation import BRUTE_PAIRS, separation_kernel
 
 AXES = ("x", "y", "z")
@@ -36,14 +37,16 @@ AXES = ("x", "y", "z")
 def metrics_kernel(
     t: float, P: NDArray, Q: NDArray, q1: NDArray, v: NDArray, rho1: NDArray, rho2: NDArray,
     P_d: NDArray, u: NDArray, delta: NDArray, gamma: NDArray, settling_time: NDArray,
-    P_ob: NDArray, radii: NDArray, max_xi1: NDArray, max_xi2: NDArray, violations1: NDArray,
+    ob: ObstacleArrays, max_xi1: NDArray, max_xi2: NDArray, violations1: NDArray,
     violations2: NDArray, final_error: NDArray, min_distance: NDArray, collisions: NDArray,
     peak_accel: NDArray,
 ) -> None:
     """Fold one sample into the running maxima and counts, in place.
 
     xi is recomputed from the given states (15): ``|P - q1 - delta| / rho1`` and
-    ``|Q - v - gamma| / rho2``; NaN counts as a violation and as an infinite xi.
+    ``|Q - v - gamma| / rho2``; NaN counts as a violation and as an infinite xi. Obstacles
+    ``ob`` (at this instant): ``min_distance`` is to each one's axis segment (a sphere: its
+    centre), a collision a sample inside its capsule (distance < radius; docs/obstacles.md).
     """
     xi1 = np.abs(P - q1 - delta) / rho1
     xi2 = np.abs(Q - v - gamma) / rho2
@@ -58,13 +61,11 @@ def metrics_kernel(
         err = np.abs(P - P_d - delta)
         final_error[:] = np.where(settled, np.maximum(final_error, err), final_error)
     peak_accel[:] = np.maximum(peak_accel, row_norms(u))
-    m = P_ob.shape[0]
+    m = ob.position.shape[0]
     if m > 0:
-        n = P.shape[0]
-        rel = P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)
-        d = np.sqrt((rel * rel).sum(axis=2))
+        d = axis_distance(P, ob)
         min_distance[:] = np.minimum(min_distance, d)
-        collisions += np.where(d < radii.reshape(1, m), 1, 0)
+        collisions += np.where(d < ob.radius.reshape(1, m), 1, 0)
 
 
 @kernel
@@ -122,6 +123,9 @@ class MetricsAccumulator:
     separation: float = 1.5
     airborne_height: float = -math.inf
     groups: NDArray[np.int64] | None = None
+    #: (M,) the obstacles' heights and kinds (cylinders: gcs_ptpf.core.obstacles); None: spheres
+    obstacle_heights: NDArray[np.float64] | None = None
+    obstacle_kinds: NDArray[np.int64] | None = None
 
     def __post_init__(self) -> None:
         n, m = self.delta.shape[0], self.radii.shape[0]
@@ -152,6 +156,12 @@ class MetricsAccumulator:
             self._no_obstacles = np.zeros((0, 3))
         else:
             self._no_obstacles = np.full((m, 3), np.inf)  # no positions given: nothing is near
+        self.radii = np.ascontiguousarray(self.radii, dtype=float)
+        self.obstacle_heights = (np.zeros(m) if self.obstacle_heights is None
+                                 else np.ascontiguousarray(self.obstacle_heights, dtype=float))
+        self.obstacle_kinds = (np.zeros(m, dtype=np.int64) if self.obstacle_kinds is None
+                               else np.ascontiguousarray(self.obstacle_kinds, dtype=np.int64))
+        self._still = np.zeros((m, 3))
 
     def update(
         self,
@@ -179,7 +189,7 @@ class MetricsAccumulator:
             self.t_first = t
         self.t_last = t
         self.samples += 1
-        obs = self._no_obstacles if obstacle_positions is None else obstacle_positions
+        obs = self._obstacles(self._no_obstacles if obstacle_positions is None else obstacle_positions)
         self.sep.update(t, P, active)
         if active is not None and not active.all():
             self._update_rows(np.flatnonzero(active), t, P, Q, q1, v, rho1, rho2, P_d, u, obs,
@@ -189,7 +199,7 @@ class MetricsAccumulator:
         self._oscillation(t, u)
         choose(metrics_kernel, P.shape[0])(
             t, P, Q, q1, v, rho1, rho2, P_d, u, self.delta, self.gamma, self.settling_time, obs,
-            self.radii, self.max_xi1, self.max_xi2, self.violations1, self.violations2,
+            self.max_xi1, self.max_xi2, self.violations1, self.violations2,
             self.final_error, self.min_distance, self.collisions, self.peak_accel,
         )
         if raw_norm is not None:
@@ -210,9 +220,15 @@ class MetricsAccumulator:
                             self._close_interval(int(i), int(b), t)
                     self._active = avoid_active.copy()
 
+    def _obstacles(self, positions: NDArray[np.float64]) -> ObstacleArrays:
+        """The obstacles at positions (M, 3) as the kernels take them."""
+        assert self.obstacle_heights is not None and self.obstacle_kinds is not None
+        return ObstacleArrays(np.ascontiguousarray(positions, dtype=float), self._still, self.radii,
+                              self.obstacle_heights, self.obstacle_kinds)
+
     def _update_rows(self, idx: NDArray[np.int64], t: float, P: NDArray, Q: NDArray, q1: NDArray,
                      v: NDArray, rho1: NDArray, rho2: NDArray, P_d: NDArray, u: NDArray,
-                     obs: NDArray, avoid_active: NDArray[np.bool_] | None,
+                     obs: ObstacleArrays, avoid_active: NDArray[np.bool_] | None,
                      saturated: NDArray[np.bool_] | None, nonfinite: NDArray[np.bool_] | None,
                      raw_norm: NDArray[np.float64] | None) -> None:
         """:meth:`update` for the vehicles ``idx`` only (the others' maxima and counts stay)."""
@@ -234,7 +250,7 @@ class MetricsAccumulator:
         choose(metrics_kernel, idx.size)(
             t, np.ascontiguousarray(P[idx]), np.ascontiguousarray(Q[idx]), np.ascontiguousarray(q1[idx]),
             np.ascontiguousarray(v[idx]), rho1, rho2, P_d, np.ascontiguousarray(u[idx]),
-            self.delta[idx], self.gamma[idx], self.settling_time, obs, self.radii, *sub)
+            self.delta[idx], self.gamma[idx], self.settling_time, obs, *sub)
         (self.max_xi1[idx], self.max_xi2[idx], self.violations1[idx], self.violations2[idx],
          self.final_error[idx], self.min_distance[idx], self.collisions[idx], self.peak_accel[idx]) = sub
         if raw_norm is not None:
@@ -314,7 +330,9 @@ class MetricsAccumulator:
                 "samples": int(self.vehicle_samples[i]),
                 "min_separation": _num(self.sep.near[i]),
                 "obstacles": [
-                    {"obstacle": b + 1, "min_distance": _num(self.min_distance[i, b]),
+                    {"obstacle": b + 1, "kind": KINDS[int(self.obstacle_kinds[b])],  # type: ignore[index]
+                     "min_distance": _num(self.min_distance[i, b]),
+                     "min_clearance": _num(self.min_distance[i, b] - self.radii[b]),
                      "radius": _num(self.radii[b]), "collision_samples": int(self.collisions[i, b]),
                      "avoidance_samples": int(self.active_samples[i, b])}
                     for b in range(m)
@@ -357,12 +375,15 @@ class MetricsAccumulator:
         }
 
 
-def separation_settings(mission: Any) -> dict[str, float]:
-    """The :class:`MetricsAccumulator` separation keywords of a mission (its ``vehicles.radius``,
-    ``.separation`` and ``.airborne_height``)."""
+def separation_settings(mission: Any) -> dict[str, Any]:
+    """The :class:`MetricsAccumulator` keywords a mission sets besides the law's arrays: the
+    separation (its ``vehicles.radius``, ``.separation`` and ``.airborne_height``) and its
+    obstacles' heights and kinds (every driver passes these, so cylinders are judged as such)."""
     v = mission.vehicles
+    obs = mission.obstacles
     return {"vehicle_radius": v.radius, "separation": v.separation,
-            "airborne_height": v.airborne_height}
+            "airborne_height": v.airborne_height, "obstacle_heights": obs.height,
+            "obstacle_kinds": obs.kind}
 
 
 class SeparationAccumulator:

@@ -1,14 +1,16 @@
 """Missions: a TOML file validated into one typed, immutable :class:`Mission`.
 
-The defaults live here and only here (the dataclass defaults of the core parameter classes and
-the ``DEFAULTS`` below). ``docs/missions.md`` documents every field; ``mission_configs/``
-holds worked examples, starting with the paper's study. Errors name the field
+The defaults live in the tables' dataclasses and only there (the core parameter classes,
+the specs below and gcs_ptpf/mission_fields.py; docs/missions.md documents every field and a
+test checks it against them); ``mission_configs/`` holds worked examples, starting with the
+paper's study. Errors name the field
 (``section.key``) and the reason. The check ``|e(0)| < rho0`` is done here, per vehicle and
 axis, because the paper's guarantee needs it (Theorem 2).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -18,36 +20,52 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gcs_ptpf.config_reader import Section
-from gcs_ptpf.core.avoidance import AvoidanceParams, as_obstacle_arrays
+from gcs_ptpf.autopilots import names as autopilot_names
+from gcs_ptpf.config_reader import Section, default_of, field_key, read_fields, read_key, table_fields
+from gcs_ptpf.core.avoidance import AvoidanceParams
 from gcs_ptpf.core.controller import ControllerParams
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.filters import FilterParams
-from gcs_ptpf.core.law import LawConfig, ObstacleField
+from gcs_ptpf.core.law import LawConfig
+from gcs_ptpf.core.obstacles import KINDS, ObstacleField, as_obstacle_field
 from gcs_ptpf.core.reference import LineReference, PathReference, Reference
 from gcs_ptpf.core.topology import Graph, TopologyError
-from gcs_ptpf.disturbance import Disturbance, make_disturbance
+from gcs_ptpf.disturbance import Disturbance, GustDisturbance, PaperDisturbance, make_disturbance
 from gcs_ptpf.errors import MissionError
 from gcs_ptpf.frames import Geodetic
+from gcs_ptpf.mavlink.endpoints import default_sysid, repeated_on_a_link
+from gcs_ptpf.mission_fields import (
+    DEFAULT_ORIGIN,
+    AvoidanceTable,
+    ControlTable,
+    EnvelopeTable,
+    FormationTable,
+    LineTable,
+    MissionTable,
+    ObstacleTable,
+    RandomSpawn,
+    ReferenceTable,
+    SimulationTable,
+    SpawnTable,
+    TopologyTable,
+    VehiclesTable,
+)
 from gcs_ptpf.plant import PlantParams
 from gcs_ptpf.response import SETPOINT_MODES, ResponseModel
 from gcs_ptpf.response import override as response_override
 from gcs_ptpf.response import profile as response_profile
 
-#: PX4 SITL's default home (Zurich), also our default mission origin.
-DEFAULT_ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
+__all__ = ["DEFAULT_ORIGIN"]  # re-exported: gcs_ptpf.mission_fields holds it
 
-DEFAULTS: dict[str, Any] = {
-    "control_rate": 50.0,  # Hz
-    "physics_rate": 1000.0,  # Hz
-    "check_rate": 50.0,  # Hz: the flight rate a design check assumes when the mission is finer
-    "check_a_max": 10.0,  # m/s^2: ~ what a multirotor gives; the paper's a_max
-    "telemetry_timeout": 0.5,  # s
-    "heartbeat_timeout": 10.0,  # s
-    "setpoint_stream_before_offboard": 1.2,  # s (PX4 docs: > 1 s at > 2 Hz)
-    "gcs_system_id": 255,
-    "px4_base_port": 14540,
-}
+#: ``flight.endpoints = "ardupilot-sitl"``: instance k on TCP 5760 + 10 k (PX4's is FlightSpec's)
+ARDUPILOT_SITL_BASE_PORT = 5760
+#: m: the default ``vehicles.separation`` is the collision distance 2 radius plus this (position
+#: error and downwash)
+SEPARATION_MARGIN_M = 0.5
+#: Hz: above this control rate a design check assumes CheckSpec's rate (a flyable MAVLink one)
+CHECK_RATE_MAX = 200.0
+#: Hz: the live loop's highest rate (above it the default flight.rate is FlightSpec's)
+FLIGHT_RATE_MAX = 400.0
 
 
 @dataclass(frozen=True)
@@ -70,17 +88,24 @@ class VehicleSpec:
 class VehicleSet:
     """All vehicles, with arrays stacked for the vectorised law."""
 
-    specs: tuple[VehicleSpec, ...]
-    plant: PlantParams
+    specs: tuple[VehicleSpec, ...] = field(metadata={"toml": False})
+    plant: PlantParams = field(metadata={"toml": False})
     #: random spawn: (low, high, min_spacing, assign)
-    spawn_box: tuple[NDArray[np.float64], NDArray[np.float64], float, str] | None = None
-    radius: float = 0.5  # m: body radius (a sphere around the centre); docs/missions.md
-    separation: float = 1.5  # m: minimum centre distance wanted between two vehicles
-    airborne_height: float = 0.5  # m: a pair is judged once both are at or above this Z
+    spawn_box: tuple[NDArray[np.float64], NDArray[np.float64], float, str] | None = field(
+        default=None, metadata={"toml": False})
+    #: m: body radius (a sphere around the centre); docs/missions.md
+    radius: float = field(default=0.5, metadata={"gt": 0})
+    #: m: minimum centre distance wanted between two vehicles
+    separation: float = field(default=1.5, metadata={"gt": 0, "derived": "2 radius + 0.5"})
+    #: m: a pair is judged once both are at or above this Z
+    airborne_height: float = field(default=0.5, metadata={
+        "allow_inf": True, "derived": "0.5 with `ground`, else -inf"})
     #: per vehicle, from ``[vehicles.response]`` (``None``: the legacy plant, ``a_max`` + ``lag``)
-    response: tuple[ResponseModel, ...] | None = None
+    response: tuple[ResponseModel, ...] | None = field(default=None, metadata={
+        "kind": "table", "doc": "none (the `a_max`/`lag` plant)"})
     #: ``[vehicles.params]``: autopilot ("px4", "ardupilot") -> parameter name -> value
-    params: dict[str, dict[str, float]] = field(default_factory=dict)
+    params: dict[str, dict[str, float]] = field(default_factory=dict, metadata={
+        "kind": "table", "doc": "none"})
 
     @property
     def count(self) -> int:
@@ -105,8 +130,11 @@ class VehicleSet:
 
 @dataclass(frozen=True)
 class DisturbanceSpec:
-    kind: str = "none"
-    params: dict[str, Any] = field(default_factory=dict)
+    """``[disturbance]``: the model's name; its keys are the model's fields (PaperDisturbance's
+    ``scale``, GustDisturbance's ``amplitude`` ...)."""
+
+    kind: str = field(default="none", metadata={"choices": ("none", "paper", "gusts")})
+    params: dict[str, Any] = field(default_factory=dict, metadata={"toml": False})
 
     def build(self, count: int, indices: NDArray[np.float64] | None = None) -> Disturbance:
         params = dict(self.params)
@@ -117,46 +145,66 @@ class DisturbanceSpec:
 
 @dataclass(frozen=True)
 class CheckSpec:
-    """What the pre-flight design check assumes about the flight platform."""
+    """What the pre-flight design check assumes about the flight platform (``[check]``; by
+    default the mission's own platform, hence the derived defaults)."""
 
-    rate: float
-    a_max: float
-    lag: float
-    delay_steps: int = 1
-    v_max: float = math.inf
+    rate: float = field(default=50.0, metadata={
+        "gt": 0, "derived": "`control.rate` (50 above 200 Hz)"})
+    #: m/s^2: ~ what a multirotor gives; the paper's a_max
+    a_max: float = field(default=10.0, metadata={"gt": 0, "derived": "`vehicles.a_max` (10 when inf)"})
+    lag: float = field(default=0.0, metadata={"ge": 0, "derived": "`vehicles.lag`"})
+    delay_steps: int = field(default=1, metadata={
+        "minimum": 0, "maximum": 10, "derived": "max(1, `simulation.delay_steps`)"})
+    v_max: float = field(default=math.inf, metadata={
+        "gt": 0, "allow_inf": True, "derived": "`controller.v_max`"})
 
 
 @dataclass(frozen=True)
 class FlightSpec:
-    """Live-loop settings (``gcs-ptpf run``)."""
+    """Live-loop settings (``gcs-ptpf run``): the ``[flight]`` table, read in this order."""
 
-    rate: float
-    telemetry_timeout: float = DEFAULTS["telemetry_timeout"]
-    heartbeat_timeout: float = DEFAULTS["heartbeat_timeout"]
-    stream_before_offboard: float = DEFAULTS["setpoint_stream_before_offboard"]
-    gcs_system_id: int = DEFAULTS["gcs_system_id"]
-    takeoff: str = "mission"  # "mission": the law lifts off from the ground; "autopilot"
-    takeoff_height: float = 2.5
-    end_action: str = "hold"  # "hold" or "land"
-    geofence_min: NDArray[np.float64] = field(default_factory=lambda: np.full(3, -math.inf))
-    geofence_max: NDArray[np.float64] = field(default_factory=lambda: np.full(3, math.inf))
+    #: Hz: the live loop's rate
+    rate: float = field(default=50.0, metadata={
+        "gt": 0, "le": FLIGHT_RATE_MAX, "derived": "`control.rate` (50 above 400 Hz)"})
+    telemetry_timeout: float = field(default=0.5, metadata={"gt": 0})  # s
+    heartbeat_timeout: float = field(default=10.0, metadata={"gt": 0})  # s
+    #: s: PX4's setpoint stream before OFFBOARD (PX4 docs: > 1 s at > 2 Hz)
+    stream_before_offboard: float = field(default=1.2, metadata={"ge": 1.0})
+    gcs_system_id: int = field(default=255, metadata={"minimum": 1, "maximum": 255})
+    #: "mission": the law lifts off from the ground; "autopilot"
+    takeoff: str = field(default="mission", metadata={"choices": ("mission", "autopilot")})
+    takeoff_height: float = field(default=2.5, metadata={"gt": 0})
+    end_action: str = field(default="hold", metadata={"choices": ("hold", "land")})
+    geofence_min: NDArray[np.float64] = field(default_factory=lambda: np.full(3, -math.inf),
+                                              metadata={"key": "geofence.min"})
+    geofence_max: NDArray[np.float64] = field(default_factory=lambda: np.full(3, math.inf),
+                                              metadata={"key": "geofence.max"})
     widen_rho0: bool = False
     adsb_obstacles: bool = False
-    adsb_radius: float = 5.0
-    adsb_timeout: float = 3.0  # s: an aircraft not heard of for this long is dropped
-    ready_timeout: float = 60.0  # s (wall) for every vehicle's position and EKF origin
-    hold: str = "position"  # ArduPilot hold: "position" (GUIDED at the spot) or "loiter"
-    max_stall: float = 1.0  # s: the longest offboard-loss timeout a vehicle may have
+    adsb_radius: float = field(default=5.0, metadata={"gt": 0})
+    #: s: an aircraft not heard of for this long is dropped
+    adsb_timeout: float = field(default=3.0, metadata={"gt": 0})
+    #: s (wall) for every vehicle's position and EKF origin
+    ready_timeout: float = field(default=60.0, metadata={"gt": 0})
+    #: ArduPilot hold: "position" (GUIDED at the spot) or "loiter"
+    hold: str = field(default="position", metadata={"choices": ("position", "loiter")})
+    #: s: the longest offboard-loss timeout a vehicle may have
+    max_stall: float = field(default=1.0, metadata={"gt": 0, "allow_inf": True})
     signing_key: str = ""  # file with a 32-byte MAVLink 2 signing key (hex or base64)
-    endpoints: str = "px4-sitl"  # "px4-sitl", "ardupilot-sitl" or "explicit"
-    base_port: int = DEFAULTS["px4_base_port"]
+    endpoints: str = field(default="px4-sitl", metadata={
+        "choices": ("px4-sitl", "ardupilot-sitl", "explicit")})
+    base_port: int = field(default=14540, metadata={
+        "minimum": 1, "maximum": 65535, "derived": "14540 (`ardupilot-sitl`: 5760)"})
     host: str = "127.0.0.1"
     #: what is sent (gcs_ptpf.core.setpoint): "accel", "velocity+accel", "position+velocity+accel"
-    setpoint: str = "accel"
+    setpoint: str = field(default="accel", metadata={"choices": SETPOINT_MODES})
     predict: bool = False  # act on the state predicted over the response's dead time + lag
-    leash_m: float = 1.0  # reference modes: |p_r - P| <= leash_m per axis
-    leash_m_s: float = 1.5  # |v_r - Q| <= leash_m_s per axis
-    jerk_max: float = math.inf  # m/s^3: |du/dt| of the command sent (norm)
+    #: reference modes: |p_r - P| <= leash_m per axis
+    leash_m: float = field(default=1.0, metadata={"gt": 0, "allow_inf": True})
+    #: |v_r - Q| <= leash_m_s per axis
+    leash_m_s: float = field(default=1.5, metadata={"gt": 0, "allow_inf": True})
+    #: m/s^3: |du/dt| of the command sent (norm)
+    jerk_max: float = field(default=math.inf, metadata={"gt": 0, "allow_inf": True})
 
     def endpoint_for(self, index: int, override: str | None = None) -> str:
         """pymavlink connection string of vehicle ``index`` (0-based)."""
@@ -167,6 +215,43 @@ class FlightSpec:
         if self.endpoints == "ardupilot-sitl":
             return f"tcp:{self.host}:{self.base_port + 10 * index}"
         raise ValueError(f"vehicle {index + 1} has no endpoint and flight.endpoints is 'explicit'")
+
+
+@dataclass(frozen=True)
+class DistributedSpec:
+    """One agent per vehicle over zenoh (``[distributed]``, docs/distributed.md)."""
+
+    prefix: str = "ptpf"  # keys <prefix>/<mission>/<vehicle>/...
+    #: s (mission): a neighbour's message older is extrapolated
+    max_age: float = field(default=0.1, metadata={"gt": 0})
+    #: s (mission): a neighbour silent this long is lost
+    loss_timeout: float = field(default=0.5, metadata={"gt": 0})
+    #: s (mission): how long a tick waits for a neighbour's message
+    wait: float = field(default=0.01, metadata={"ge": 0})
+    #: s (mission) after the last agent is ready
+    start_margin: float = field(default=1.0, metadata={"ge": 0})
+    #: injected in our transport (tests): fraction of outgoing messages dropped, added latency
+    #: and uniform jitter (wall s), the RNG's seed (+ the vehicle number)
+    drop: float = field(default=0.0, metadata={"ge": 0, "le": 1})
+    latency: float = field(default=0.0, metadata={"ge": 0})
+    jitter: float = field(default=0.0, metadata={"ge": 0})
+    seed: int = field(default=0, metadata={"minimum": 0})
+
+
+#: a read-only summary of some defaults under their old names (the values are the dataclasses')
+DEFAULTS: dict[str, Any] = {
+    "control_rate": default_of(ControlTable, "rate"),
+    "physics_rate": default_of(SimulationTable, "physics_rate"),
+    "check_rate": default_of(CheckSpec, "rate"),
+    "check_a_max": default_of(CheckSpec, "a_max"),
+    "telemetry_timeout": default_of(FlightSpec, "telemetry_timeout"),
+    "heartbeat_timeout": default_of(FlightSpec, "heartbeat_timeout"),
+    "setpoint_stream_before_offboard": default_of(FlightSpec, "stream_before_offboard"),
+    "gcs_system_id": default_of(FlightSpec, "gcs_system_id"),
+    "px4_base_port": default_of(FlightSpec, "base_port"),
+    **{f"distributed_{k}": default_of(DistributedSpec, k)
+       for k in ("prefix", "max_age", "loss_timeout", "wait", "start_margin")},
+}
 
 
 @dataclass(frozen=True)
@@ -188,6 +273,7 @@ class Mission:
     flight: FlightSpec
     source: str = "<mission>"
     spray: Any = None  # gcs_ptpf.field.spray.SpraySpec: the field and sprayer ([spray]), or None
+    distributed: DistributedSpec = field(default_factory=DistributedSpec)
 
     @property
     def reference(self) -> Reference:
@@ -225,7 +311,7 @@ class Mission:
 TOP_LEVEL = frozenset({
     "mission", "reference", "vehicles", "formation", "vehicle", "topology", "filter", "envelope",
     "controller", "avoidance", "obstacles", "disturbance", "control", "simulation", "check", "flight",
-    "spray",
+    "spray", "distributed",
 })
 
 
@@ -276,147 +362,32 @@ def load_mission(path: str | Path) -> Mission:
 
 
 def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
-    """Validate a parsed TOML document into a :class:`Mission`."""
+    """Validate a parsed TOML document into a :class:`Mission`: one reader per table, called in
+    this order (a table's default may depend on an earlier one: ``check.a_max`` on
+    ``vehicles.a_max``), so a file with several mistakes always reports the same first one."""
     top = Section(data, "", source, known=TOP_LEVEL)
     unknown = sorted(set(data) - TOP_LEVEL)
     if unknown:
         raise MissionError(f"{source}: unknown section(s) {', '.join(map(repr, unknown))}; "
                            f"known: {', '.join(sorted(TOP_LEVEL))}")
-    ms = top.section("mission", required=True)
-    name = ms.string("name")
-    description = ms.string("description", "")
-    duration = ms.number("duration", gt=0)
-    origin = _geodetic(ms, "origin", DEFAULT_ORIGIN)
-    ms.finish()
-
+    header = _mission_table(top.section("mission", required=True))
     reference = _reference(top.section("reference", required=True))
-
-    vs = top.section("vehicles", required=True)
-    count = vs.integer("count", minimum=1, maximum=100_000)
-    plant = PlantParams(
-        a_max=vs.number("a_max", math.inf, gt=0, allow_inf=True),
-        lag=vs.number("lag", 0.0, ge=0),
-        ground=vs.boolean("ground", False),
-    )
-    spawn, spawn_box = _spawn(vs, count)
-    sysid_base = vs.integer("sysid_base", 1, minimum=1, maximum=255)
-    body_radius = vs.number("radius", 0.5, gt=0)
-    separation = vs.number("separation", 2.0 * body_radius + 0.5, gt=0)
-    if separation < 2.0 * body_radius:
-        raise vs.fail("separation", f"must be >= 2 radius = {2.0 * body_radius:g} m (the bodies "
-                      f"touch below that), got {separation:g} m")
-    airborne = vs.number("airborne_height", 0.5 if plant.ground else -math.inf, allow_inf=True)
-    fleet_response = _response(vs.section("response"), None, plant) if vs.has("response") else None
-    vehicle_params = _vehicle_params(vs.section("params"))
-    vs.finish()
-
-    fs = top.section("formation", required=True)
-    delta = _per_vehicle(fs, "offsets", "offset_step", count, scale_by_number=True)
-    gamma = _per_vehicle(fs, "velocity_offsets", "velocity_offset", count, scale_by_number=False)
-    feedforward = fs.boolean("feedforward", False)
-    fs.finish()
-
-    if spawn_box is not None and spawn_box[3] == "nearest":
-        spawn = assign_slots(spawn, reference.position(0.0) + delta)
-    specs = _vehicle_specs(top, count, spawn, delta, gamma, sysid_base, fleet_response, plant)
-    responses = None
-    if fleet_response is not None or any(v.response is not None for v in specs):
-        base = fleet_response or ResponseModel("ideal").with_lag(plant.lag)
-        responses = tuple(v.response or base for v in specs)
-    vehicles = VehicleSet(specs, plant, spawn_box, radius=body_radius, separation=separation,
-                          airborne_height=airborne, response=responses, params=vehicle_params)
-
-    graph = _topology(top.section("topology", required=True), count)
-
-    flt = top.section("filter")
-    try:
-        filt = FilterParams(
-            c0=flt.number("c0", 2.0, gt=0),
-            c1=flt.number("c1", 6.0, gt=0),
-            c2=flt.number("c2", 12.0, gt=0),
-            switch=flt.string("switch", "tanh", ("tanh", "sign")),
-            width=flt.number("width", 0.01, gt=0),
-            estimator_gain=flt.number("estimator_gain", 1.0, gt=0),
-            max_substep=flt.number("max_substep", 0.02, gt=0),
-        )
-    except MissionError:
-        raise
-    except ValueError as exc:
-        raise MissionError(f"{source}: {exc}") from exc
-    filter_initial = flt.string("initial", "reference", ("reference", "zero"))
-    flt.finish()
-
+    vehicles, delta, gamma, feedforward = _vehicles(top, reference)
+    graph = _topology(top.section("topology", required=True), vehicles.count)
+    filt, filter_initial = _filter(top.section("filter"))
     env = top.section("envelope", required=True)
     pos_env = _envelope(env.section("position", required=True))
     vel_env = _envelope(env.section("velocity", required=True))
     env.finish()
-
-    cs = top.section("controller", required=True)
-    controller = ControllerParams(
-        K1=cs.vector("K1", gt=0),
-        K2=cs.vector("K2", gt=0),
-        v_max=cs.number("v_max", math.inf, gt=0, allow_inf=True),
-        a_max=cs.number("a_max", plant.a_max, gt=0, allow_inf=True),
-        feedforward=feedforward,
-    )
-    cs.finish()
-
+    controller = _controller(top.section("controller", required=True), vehicles.plant, feedforward)
     obstacles = _obstacles(top)
-    avs = top.section("avoidance")
-    avoidance: AvoidanceParams | None = None
-    if avs.boolean("enabled", True):
-        a_brake_default = plant.a_max if math.isfinite(plant.a_max) else DEFAULTS["check_a_max"]
-        try:
-            avoidance = AvoidanceParams(
-                K3=avs.vector("K3", 15.0, gt=0),
-                dis_saf=avs.number("dis_saf", 1.0, gt=0),
-                horizon=avs.number("horizon", 5.0, ge=0),
-                a_brake=avs.number("a_brake", a_brake_default, gt=0),
-                min_clearance=avs.number("min_clearance", 0.1, gt=0),
-                form=avs.string("form", "bounded", ("bounded", "printed-experimental")),
-                sigma_epsilon=avs.number("sigma_epsilon", 0.05, gt=0),
-                **_vehicle_avoidance(avs, separation, controller.a_max, a_brake_default),
-            )
-        except MissionError:
-            raise
-        except ValueError as exc:
-            raise MissionError(f"{source}: {exc}") from exc
-    else:
-        for key in ("K3", "dis_saf", "horizon", "a_brake", "min_clearance", "form", "sigma_epsilon",
-                    "vehicles", "vehicle_margin", "vehicle_cap", "vehicle_lateral"):
-            avs.raw(key, None)
-    avs.finish()
-
-    disturbance = _disturbance(top.section("disturbance"), count)
-
-    ctl = top.section("control")
-    control_rate = ctl.number("rate", DEFAULTS["control_rate"], gt=0)
-    ctl.string("hold", "zoh", ("zoh",))
-    ctl.finish()
-    sim = top.section("simulation")
-    physics_rate = sim.number("physics_rate", max(DEFAULTS["physics_rate"], control_rate), gt=0)
-    delay_steps = sim.integer("delay_steps", 0, minimum=0, maximum=10)
-    sim.finish()
-    ratio = physics_rate / control_rate
-    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-        raise MissionError(
-            f"{source}: simulation.physics_rate: must be a whole multiple of control.rate "
-            f"({control_rate} Hz), got {physics_rate} Hz"
-        )
-
-    chk = top.section("check")
-    check = CheckSpec(
-        rate=chk.number("rate", control_rate if control_rate <= 200 else DEFAULTS["check_rate"], gt=0),
-        a_max=chk.number(
-            "a_max", plant.a_max if math.isfinite(plant.a_max) else DEFAULTS["check_a_max"], gt=0
-        ),
-        lag=chk.number("lag", plant.lag, ge=0),
-        delay_steps=chk.integer("delay_steps", max(1, delay_steps), minimum=0, maximum=10),
-        v_max=chk.number("v_max", controller.v_max, gt=0, allow_inf=True),
-    )
-    chk.finish()
-
+    avoidance = _avoidance(top.section("avoidance"), vehicles, controller)
+    disturbance = _disturbance(top.section("disturbance"), vehicles.count)
+    control_rate = _control(top.section("control"))
+    physics_rate, delay_steps = _simulation(top.section("simulation"), control_rate)
+    check = _check(top.section("check"), vehicles.plant, controller, control_rate, delay_steps)
     flight = _flight(top.section("flight"), control_rate)
+    distributed = _distributed(top.section("distributed"))
     spray = None
     if top.has("spray"):  # a field job: docs/field-jobs.md
         from gcs_ptpf.field.spray import parse_spray
@@ -438,10 +409,10 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
         filter_initial=filter_initial,
     )
     mission = Mission(
-        name=name,
-        description=description,
-        duration=duration,
-        origin=origin,
+        name=header.name,
+        description=header.description,
+        duration=header.duration,
+        origin=header.origin,
         vehicles=vehicles,
         law=law,
         obstacles=obstacles,
@@ -453,23 +424,148 @@ def parse_mission(data: dict[str, Any], source: str = "<mission>") -> Mission:
         flight=flight,
         source=source,
         spray=spray,
+        distributed=distributed,
     )
     mission.validate_initial_errors()
     return mission
 
 
-# --- sections ---------------------------------------------------------------------------------
+# --- tables: one reader each, defaults from the tables' dataclasses (gcs_ptpf/mission_fields.py)
 
 
-def _vehicle_avoidance(avs: Section, separation: float, a_max: float,
-                       a_brake: float) -> dict[str, Any]:
-    """``[avoidance] vehicles, vehicle_margin, vehicle_cap, vehicle_lateral`` (docs/separation.md)."""
-    on = avs.boolean("vehicles", True)
-    margin = avs.number("vehicle_margin", 1.5, gt=0)  # > min_clearance: AvoidanceParams checks
-    cap = avs.number("vehicle_cap", a_max if math.isfinite(a_max) else a_brake, gt=0)
-    lateral = avs.number("vehicle_lateral", 0.5, ge=0)
-    return {"vehicles": on, "separation": separation, "vehicle_margin": margin,
-            "vehicle_cap": cap, "vehicle_lateral": lateral}
+def _value_errors(sec: Section, build: Any, **kwargs: Any) -> Any:
+    """``build(**kwargs)``, a ValueError of its checks (``FilterParams.__post_init__``) reported
+    as the mission's error."""
+    try:
+        return build(**kwargs)
+    except MissionError:
+        raise
+    except ValueError as exc:
+        raise MissionError(f"{sec.source}: {exc}") from exc
+
+
+def _mission_table(ms: Section) -> MissionTable:
+    """``[mission]``."""
+    values = read_fields(ms, MissionTable)
+    origin = _geodetic(ms, "origin", default_of(MissionTable, "origin"))
+    ms.finish()
+    return MissionTable(**values, origin=origin)
+
+
+def _vehicles(top: Section, reference: Reference) -> tuple[VehicleSet, NDArray[np.float64],
+                                                           NDArray[np.float64], bool]:
+    """``[vehicles]``, ``[formation]`` and ``[[vehicle]]``: the set, delta, gamma, feedforward."""
+    vs = top.section("vehicles", required=True)
+    count = read_key(vs, VehiclesTable, "count")
+    plant = PlantParams(
+        a_max=vs.number("a_max", default_of(PlantParams, "a_max"), gt=0, allow_inf=True),
+        lag=vs.number("lag", default_of(PlantParams, "lag"), ge=0),
+        ground=vs.boolean("ground", default_of(PlantParams, "ground")),
+    )
+    spawn, spawn_box = _spawn(vs, count)
+    sysid_base = read_key(vs, VehiclesTable, "sysid_base")
+    body_radius = read_key(vs, VehicleSet, "radius")
+    separation = read_key(vs, VehicleSet, "separation", 2.0 * body_radius + SEPARATION_MARGIN_M)
+    if separation < 2.0 * body_radius:
+        raise vs.fail("separation", f"must be >= 2 radius = {2.0 * body_radius:g} m (the bodies "
+                      f"touch below that), got {separation:g} m")
+    airborne = read_key(vs, VehicleSet, "airborne_height",
+                        default_of(VehicleSet, "airborne_height") if plant.ground else -math.inf)
+    fleet_response = _response(vs.section("response"), None, plant) if vs.has("response") else None
+    vehicle_params = _vehicle_params(vs.section("params"))
+    vs.finish()
+
+    fs = top.section("formation", required=True)
+    delta = _per_vehicle(fs, "offsets", "offset_step", count, scale_by_number=True)
+    gamma = _per_vehicle(fs, "velocity_offsets", "velocity_offset", count, scale_by_number=False)
+    feedforward = read_key(fs, FormationTable, "feedforward")
+    fs.finish()
+
+    if spawn_box is not None and spawn_box[3] == "nearest":
+        spawn = assign_slots(spawn, reference.position(0.0) + delta)
+    specs = _vehicle_specs(top, count, spawn, delta, gamma, sysid_base, fleet_response, plant)
+    responses = None
+    if fleet_response is not None or any(v.response is not None for v in specs):
+        base = fleet_response or ResponseModel("ideal").with_lag(plant.lag)
+        responses = tuple(v.response or base for v in specs)
+    vehicles = VehicleSet(specs, plant, spawn_box, radius=body_radius, separation=separation,
+                          airborne_height=airborne, response=responses, params=vehicle_params)
+    return vehicles, delta, gamma, feedforward
+
+
+def _filter(flt: Section) -> tuple[FilterParams, str]:
+    """``[filter]``: the filters' gains (13) and their initial state."""
+    filt = _value_errors(flt, FilterParams, **read_fields(flt, FilterParams))
+    initial = flt.string("initial", default_of(LawConfig, "filter_initial"), ("reference", "zero"))
+    flt.finish()
+    return filt, initial
+
+
+def _controller(cs: Section, plant: PlantParams, feedforward: bool) -> ControllerParams:
+    """``[controller]``: the gains of (18), (19) and the limits."""
+    controller = ControllerParams(
+        K1=cs.vector("K1", gt=0),
+        K2=cs.vector("K2", gt=0),
+        v_max=cs.number("v_max", default_of(ControllerParams, "v_max"), gt=0, allow_inf=True),
+        a_max=cs.number("a_max", plant.a_max, gt=0, allow_inf=True),
+        feedforward=feedforward,
+    )
+    cs.finish()
+    return controller
+
+
+def _avoidance(avs: Section, vehicles: VehicleSet,
+               controller: ControllerParams) -> AvoidanceParams | None:
+    """``[avoidance]``: AvoidanceParams's fields, or ``None`` when ``enabled = false``."""
+    avoidance: AvoidanceParams | None = None
+    if read_key(avs, AvoidanceTable, "enabled"):
+        a_max = vehicles.plant.a_max
+        a_brake = a_max if math.isfinite(a_max) else default_of(AvoidanceParams, "a_brake")
+        cap = controller.a_max if math.isfinite(controller.a_max) else a_brake
+        values = read_fields(avs, AvoidanceParams, defaults={"a_brake": a_brake, "vehicle_cap": cap})
+        avoidance = _value_errors(avs, AvoidanceParams, **values, separation=vehicles.separation)
+    else:  # the keys are allowed (and ignored): switching avoidance off is one line
+        for f in table_fields(AvoidanceParams):
+            avs.raw(field_key(f), None)
+    avs.finish()
+    return avoidance
+
+
+def _control(ctl: Section) -> float:
+    """``[control]``: the control rate (Hz), zero-order hold."""
+    rate = read_fields(ctl, ControlTable)["rate"]
+    ctl.finish()
+    return float(rate)
+
+
+def _simulation(sim: Section, control_rate: float) -> tuple[float, int]:
+    """``[simulation]``: physics rate (a whole multiple of the control rate), transport delay."""
+    fixed = default_of(SimulationTable, "physics_rate")
+    values = read_fields(sim, SimulationTable, defaults={"physics_rate": max(fixed, control_rate)})
+    sim.finish()
+    physics_rate, delay_steps = values["physics_rate"], values["delay_steps"]
+    ratio = physics_rate / control_rate
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise MissionError(
+            f"{sim.source}: simulation.physics_rate: must be a whole multiple of control.rate "
+            f"({control_rate} Hz), got {physics_rate} Hz"
+        )
+    return physics_rate, delay_steps
+
+
+def _check(chk: Section, plant: PlantParams, controller: ControllerParams, control_rate: float,
+           delay_steps: int) -> CheckSpec:
+    """``[check]``: the platform ``gcs-ptpf check`` assumes (defaults: the mission's own)."""
+    check = CheckSpec(**read_fields(chk, CheckSpec, defaults={
+        "rate": control_rate if control_rate <= CHECK_RATE_MAX else default_of(CheckSpec, "rate"),
+        "a_max": plant.a_max if math.isfinite(plant.a_max) else default_of(CheckSpec, "a_max"),
+        "lag": plant.lag,
+        "delay_steps": max(1, delay_steps),
+        "v_max": controller.v_max,
+    }))
+    chk.finish()
+    return check
+
 
 
 def _geodetic(sec: Section, key: str, default: Geodetic | None) -> Geodetic:
@@ -481,24 +577,24 @@ def _geodetic(sec: Section, key: str, default: Geodetic | None) -> Geodetic:
     g = sec.section(key)
     lat = g.number("lat", ge=-90, le=90)
     lon = g.number("lon", ge=-180, le=180)
-    alt = g.number("alt", 0.0)
+    alt = g.number("alt", default_of(Geodetic, "alt"))
     g.finish()
     return Geodetic(lat, lon, alt)
 
 
 def _reference(sec: Section) -> Reference:
-    kind = sec.string("kind", choices=("line", "path"))
+    kind = read_key(sec, ReferenceTable, "kind")
     if kind == "line":
-        ref: Reference = LineReference.create(sec.vector("start"), sec.vector("velocity"))
+        ref: Reference = LineReference.create(**read_fields(sec, LineTable))
     else:
         wp = sec.matrix("waypoints")
         if wp.shape[0] < 2:
             raise sec.fail("waypoints", "a path needs at least two waypoints")
         speed = sec.number("speed", gt=0)
         accel = sec.number("accel", gt=0)
-        turn_radius = sec.number("turn_radius", 0.0, ge=0)
-        start_speed = sec.number("start_speed", 0.0, ge=0)
-        start_time = sec.number("start_time", 0.0, ge=0)
+        turn_radius = sec.number("turn_radius", default_of(PathReference, "turn_radius"), ge=0)
+        start_speed = sec.number("start_speed", default_of(PathReference, "start_speed"), ge=0)
+        start_time = sec.number("start_time", default_of(PathReference, "start_time"), ge=0)
         if start_speed > speed:
             raise sec.fail("start_speed", f"must be <= speed ({speed}), got {start_speed}")
         try:
@@ -519,15 +615,15 @@ def _spawn(vs: Section, count: int) -> tuple[NDArray[np.float64],
         vs.raw("spawn", None)
         return pos, None
     sp = vs.section("spawn", required=True)
-    kind = sp.string("kind", "random", ("random", "line"))
+    kind = read_key(sp, SpawnTable, "kind")
     if kind == "random":
-        low = sp.vector("low")
-        high = sp.vector("high")
+        low = read_key(sp, RandomSpawn, "low")
+        high = read_key(sp, RandomSpawn, "high")
         if np.any(high < low):
             raise sp.fail("high", "must be >= low on every axis")
-        seed = sp.integer("seed", 0, minimum=0)
-        spacing = sp.number("min_spacing", 0.0, ge=0)
-        assign = sp.string("assign", "index", ("index", "nearest"))
+        seed = read_key(sp, RandomSpawn, "seed")
+        spacing = read_key(sp, RandomSpawn, "min_spacing")
+        assign = read_key(sp, RandomSpawn, "assign")
         sp.finish()
         try:
             pos = random_spawn(low, high, count, seed, spacing)
@@ -561,14 +657,25 @@ def random_spawn(low: NDArray, high: NDArray, count: int, seed: int,
     return pos
 
 
+#: vehicles up to which :func:`assign_slots` searches every order instead of calling scipy
+EXHAUSTIVE_ASSIGNMENT = 7
+
+
 def assign_slots(spawn: NDArray[np.float64], slots: NDArray[np.float64]) -> NDArray[np.float64]:
     """The spawn positions reordered so that vehicle i starts at the one whose assignment to the
     slots minimises the summed squared distance (scipy's linear_sum_assignment): straight paths
     to the slots then do not swap places (no vehicle has to overtake another on its way)."""
-    from scipy.optimize import linear_sum_assignment
-
     cost = ((slots[:, None, :] - spawn[None, :, :]) ** 2).sum(axis=2)
-    _rows, cols = linear_sum_assignment(cost)
+    n = cost.shape[0]
+    if n <= EXHAUSTIVE_ASSIGNMENT:
+        # Every order (7! = 5040 at most): the same optimum, without importing scipy.optimize,
+        # which alone was a third of `simulate`'s start-up for the shipped six-vehicle missions.
+        orders = np.array(list(itertools.permutations(range(n))), dtype=np.int64).reshape(-1, n)
+        cols = orders[int(np.argmin(cost[np.arange(n), orders].sum(axis=1)))]
+    else:
+        from scipy.optimize import linear_sum_assignment
+
+        _rows, cols = linear_sum_assignment(cost)
     return spawn[cols]
 
 
@@ -582,7 +689,7 @@ def _per_vehicle(sec: Section, list_key: str, step_key: str, count: int,
             raise sec.fail(list_key, f"needs {count} rows (vehicles.count), got {m.shape[0]}")
         sec.raw(step_key, None)
         return m
-    v = sec.vector(step_key, [0.0, 0.0, 0.0])
+    v = sec.vector(step_key, default_of(FormationTable, step_key))
     if scale_by_number:
         return np.arange(1, count + 1)[:, None] * v
     return np.tile(v, (count, 1))
@@ -591,7 +698,7 @@ def _per_vehicle(sec: Section, list_key: str, step_key: str, count: int,
 def _vehicle_params(sec: Section) -> dict[str, dict[str, float]]:
     """``[vehicles.params.px4]`` / ``[vehicles.params.ardupilot]``: NAME = number (gcs_ptpf.live.params)."""
     out: dict[str, dict[str, float]] = {}
-    for ap in ("px4", "ardupilot"):
+    for ap in autopilot_names():  # the registered autopilots (gcs_ptpf.autopilots)
         if not sec.has(ap):
             continue
         t = sec.section(ap)
@@ -646,9 +753,9 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
     for i in range(count):
         num = i + 1
         s = overrides.get(num)
-        sysid = sysid_base + i
+        sysid = default_sysid(sysid_base, i)
         endpoint = None
-        autopilot = "auto"
+        autopilot = default_of(VehicleSpec, "autopilot")
         local_origin = None
         local_offset = None
         own_response = None
@@ -658,7 +765,7 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
                 own_response = _response(s.section("response"), fleet_response, plant or PlantParams())
             sysid = s.integer("sysid", sysid, minimum=1, maximum=255)
             endpoint = s.string("endpoint", None) if s.has("endpoint") else None
-            autopilot = s.string("autopilot", "auto", ("auto", "px4", "ardupilot"))
+            autopilot = s.string("autopilot", autopilot, ("auto", *autopilot_names()))
             if s.has("spawn"):
                 sp = s.vector("spawn")
             if s.has("offset"):
@@ -672,19 +779,21 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
             if local_origin is not None and local_offset is not None:
                 raise s.fail("local_offset", "give local_origin or local_offset, not both")
             s.finish()
-        # a system id past 255 (sysid_base + i for big swarms) is fine offline (simulate, check,
-        # tune never put it on the wire); gcs-ptpf run refuses it (live/command.py resolve_endpoints)
         specs.append(VehicleSpec(num, sysid, np.array(sp), np.array(dl), np.array(gm), endpoint,
                                  autopilot, local_origin, local_offset, own_response))
-    ids = [v.sysid for v in specs]
-    if len(set(ids)) != len(ids):
-        dup = sorted({x for x in ids if ids.count(x) > 1})
-        raise MissionError(f"{top.source}: vehicle: system ids must be unique, repeated: {dup}")
+    # ids need only be unique per link (one vehicle per link unless two share an endpoint):
+    # past 255 vehicles they repeat (docs/missions.md, "More than 255 vehicles")
+    links = [v.endpoint for v in specs]
+    repeated = repeated_on_a_link([v.sysid for v in specs], links)
+    if repeated:
+        link, sysid, idx = repeated[0]
+        raise MissionError(f"{top.source}: vehicle: vehicles {', '.join(str(i + 1) for i in idx)} share "
+                           f"endpoint {link!r} and system id {sysid}: ids must be unique per link")
     return tuple(specs)
 
 
 def _topology(sec: Section, count: int) -> Graph:
-    kind = sec.string("kind", "edges", ("edges", "chain", "complete"))
+    kind = read_key(sec, TopologyTable, "kind")
     try:
         if kind == "chain":
             graph = Graph.chain(count)
@@ -704,7 +813,7 @@ def _topology(sec: Section, count: int) -> Graph:
                     raise sec.fail("edges", 'kind = "complete" links every pair itself: give edges '
                                    'with kind = "edges" (the default), or remove them')
             else:
-                edges = sec.raw("edges", [])
+                edges = sec.raw("edges", default_of(TopologyTable, "edges"))
                 if not isinstance(edges, list):
                     raise sec.fail("edges", "must be a list of [receiver, sender(, weight)]")
             graph = Graph.from_edges(count, edges, pinned)
@@ -716,42 +825,56 @@ def _topology(sec: Section, count: int) -> Graph:
 
 
 def _envelope(sec: Section) -> Envelope:
-    rho0 = sec.vector("rho0", gt=0)
-    rho_inf = sec.vector("rho_inf", gt=0)
-    l = sec.vector("l", gt=0)
-    T = sec.vector("settling_time", gt=0) if sec.has("settling_time") else None
+    rho0 = read_key(sec, EnvelopeTable, "rho0")
+    rho_inf = read_key(sec, EnvelopeTable, "rho_inf")
+    l = read_key(sec, EnvelopeTable, "l")
+    T = read_key(sec, EnvelopeTable, "settling_time", None) if sec.has("settling_time") else None
     sec.finish()
     if np.any(rho0 <= rho_inf):
         raise sec.fail("rho0", f"must exceed rho_inf on every axis: {rho0.tolist()} vs {rho_inf.tolist()}")
-    return Envelope.create(rho0, rho_inf, l, T)
+    try:
+        return Envelope.create(rho0, rho_inf, l, T)
+    except ValueError as exc:  # the settling time (rho0 - rho_inf)^(1 + l) overflows
+        raise sec.fail("l" if T is None else "settling_time", str(exc)) from exc
 
 
 def _obstacles(top: Section) -> ObstacleField:
     secs = top.sections("obstacles")
     if not secs:
         return ObstacleField.empty()
-    pos, vel, rad = [], [], []
+    pos, vel, rad, hgt, kinds = [], [], [], [], []
     for s in secs:
-        pos.append(s.vector("position", allow_scalar=False))
-        vel.append(s.vector("velocity", [0.0, 0.0, 0.0], allow_scalar=False))
-        rad.append(s.number("radius", gt=0))
-        s.string("name", "")
+        # kind = "sphere" (a bird: centre position, constant velocity) or "cylinder" (a tree,
+        # pole or mast standing on the ground: centre [x, y], height, base z): docs/obstacles.md
+        kind = read_key(s, ObstacleTable, "kind")
+        if kind == "cylinder":
+            c = s.vector("centre", length=2, allow_scalar=False)
+            pos.append(np.array([c[0], c[1], s.number("base", default_of(ObstacleTable, "base"))]))
+            vel.append(np.zeros(3))
+            hgt.append(s.number("height", gt=0))
+        else:
+            pos.append(s.vector("position", allow_scalar=False))
+            vel.append(read_key(s, ObstacleTable, "velocity"))
+            hgt.append(0.0)
+        kinds.append(KINDS.index(kind))
+        rad.append(read_key(s, ObstacleTable, "radius"))
+        read_key(s, ObstacleTable, "name")
         s.finish()
-    p, v, r = as_obstacle_arrays(pos, vel, rad)
-    return ObstacleField(p, v, r)
+    return as_obstacle_field(pos, vel, rad, hgt, kinds)
 
 
 def _disturbance(sec: Section, count: int) -> DisturbanceSpec:
-    kind = sec.string("kind", "none", ("none", "paper", "gusts"))
+    kind = read_key(sec, DisturbanceSpec, "kind")
     params: dict[str, Any] = {}
     if kind == "paper":
-        params["scale"] = sec.number("scale", 1.0, ge=0)
+        params["scale"] = sec.number("scale", default_of(PaperDisturbance, "scale"), ge=0)
     elif kind == "gusts":
-        params["amplitude"] = sec.vector("amplitude", 1.0, ge=0)
-        params["seed"] = sec.integer("seed", 0, minimum=0)
-        params["modes"] = sec.integer("modes", 4, minimum=1, maximum=64)
-        params["f_min"] = sec.number("f_min", 0.05, gt=0)
-        params["f_max"] = sec.number("f_max", 2.0, gt=0)
+        gust = GustDisturbance
+        params["amplitude"] = sec.vector("amplitude", default_of(gust, "amplitude"), ge=0)
+        params["seed"] = sec.integer("seed", default_of(gust, "seed"), minimum=0)
+        params["modes"] = sec.integer("modes", default_of(gust, "modes"), minimum=1, maximum=64)
+        params["f_min"] = sec.number("f_min", default_of(gust, "f_min"), gt=0)
+        params["f_max"] = sec.number("f_max", default_of(gust, "f_max"), gt=0)
         if params["f_max"] < params["f_min"]:
             raise sec.fail("f_max", "must be >= f_min")
     sec.finish()
@@ -760,45 +883,26 @@ def _disturbance(sec: Section, count: int) -> DisturbanceSpec:
     return spec
 
 
+def _distributed(sec: Section) -> DistributedSpec:
+    spec = DistributedSpec(**read_fields(sec, DistributedSpec))
+    sec.finish()
+    if not spec.prefix or any(c in spec.prefix for c in "*$?#"):
+        raise sec.fail("prefix", "must be a non-empty zenoh key without wildcards")
+    return spec
+
+
 def _flight(sec: Section, control_rate: float) -> FlightSpec:
     gf = sec.section("geofence")
-    gmin = gf.vector("min", [-math.inf] * 3, allow_inf=True)
-    gmax = gf.vector("max", [math.inf] * 3, allow_inf=True)
+    gmin = gf.vector("min", default_of(FlightSpec, "geofence_min"), allow_inf=True)
+    gmax = gf.vector("max", default_of(FlightSpec, "geofence_max"), allow_inf=True)
     gf.finish()
     if np.any(gmax <= gmin):
         raise sec.fail("geofence", "max must exceed min on every axis")
-    spec = FlightSpec(
-        rate=sec.number(
-            "rate", control_rate if control_rate <= 400 else DEFAULTS["control_rate"], gt=0, le=400
-        ),
-        telemetry_timeout=sec.number("telemetry_timeout", DEFAULTS["telemetry_timeout"], gt=0),
-        heartbeat_timeout=sec.number("heartbeat_timeout", DEFAULTS["heartbeat_timeout"], gt=0),
-        stream_before_offboard=sec.number(
-            "stream_before_offboard", DEFAULTS["setpoint_stream_before_offboard"], ge=1.0
-        ),
-        gcs_system_id=sec.integer("gcs_system_id", DEFAULTS["gcs_system_id"], minimum=1, maximum=255),
-        takeoff=sec.string("takeoff", "mission", ("mission", "autopilot")),
-        takeoff_height=sec.number("takeoff_height", 2.5, gt=0),
-        end_action=sec.string("end_action", "hold", ("hold", "land")),
-        geofence_min=gmin,
-        geofence_max=gmax,
-        widen_rho0=sec.boolean("widen_rho0", False),
-        adsb_obstacles=sec.boolean("adsb_obstacles", False),
-        adsb_radius=sec.number("adsb_radius", 5.0, gt=0),
-        adsb_timeout=sec.number("adsb_timeout", 3.0, gt=0),
-        ready_timeout=sec.number("ready_timeout", 60.0, gt=0),
-        hold=sec.string("hold", "position", ("position", "loiter")),
-        max_stall=sec.number("max_stall", 1.0, gt=0, allow_inf=True),
-        signing_key=sec.string("signing_key", ""),
-        endpoints=(scheme := sec.string("endpoints", "px4-sitl", ("px4-sitl", "ardupilot-sitl", "explicit"))),
-        base_port=sec.integer("base_port", 5760 if scheme == "ardupilot-sitl" else DEFAULTS["px4_base_port"],
-                              minimum=1, maximum=65535),
-        host=sec.string("host", "127.0.0.1"),
-        setpoint=sec.string("setpoint", "accel", SETPOINT_MODES),
-        predict=sec.boolean("predict", False),
-        leash_m=sec.number("leash_m", 1.0, gt=0, allow_inf=True),
-        leash_m_s=sec.number("leash_m_s", 1.5, gt=0, allow_inf=True),
-        jerk_max=sec.number("jerk_max", math.inf, gt=0, allow_inf=True),
-    )
+    rate = control_rate if control_rate <= FLIGHT_RATE_MAX else default_of(FlightSpec, "rate")
+    spec = FlightSpec(**read_fields(sec, FlightSpec, defaults={
+        "rate": rate,
+        "base_port": lambda got: (ARDUPILOT_SITL_BASE_PORT if got["endpoints"] == "ardupilot-sitl"
+                                  else default_of(FlightSpec, "base_port")),
+    }), geofence_min=gmin, geofence_max=gmax)
     sec.finish()
     return spec

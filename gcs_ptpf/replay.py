@@ -32,6 +32,7 @@ from gcs_ptpf.cli_types import finite_float
 from gcs_ptpf.core.controller import ControlTerms
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.law import FormationLaw, LawOutput
+from gcs_ptpf.core.repair import repair_graph
 from gcs_ptpf.errors import LogFormatError, MissionError
 from gcs_ptpf.frames import Geodetic, VehicleFrames
 from gcs_ptpf.live.setpoint import SetpointShaper
@@ -70,6 +71,9 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
     sysids = [int(s) for s in sidecar["sysids"]] if sidecar else mission.vehicles.sysids
     if len(sysids) != n:
         raise MissionError(f"{mission.source}: vehicles.count: the log's run had {len(sysids)} vehicles")
+    if len(set(sysids)) != n:  # past 255 vehicles ids repeat per link; the .tlog records no link
+        raise MissionError(f"{mission.source}: vehicles: system ids repeat across links ({n} vehicles), "
+                           "so the log cannot tell their frames apart: replay needs distinct ids")
     index = {s: i for i, s in enumerate(sysids)}
     rate = float(sidecar["rate"]) if sidecar else mission.flight.rate
     h = 1.0 / rate
@@ -112,6 +116,10 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
         else np.zeros((0, 3))
     law = FormationLaw(mission.law)
     law.start(0.0)
+    # graph repairs of the run (vehicles lost): installed after the tick they happened in, as
+    # the live loop does (docs/graph-repair.md)
+    repairs = sorted((float(e["t"]), [int(v) - 1 for v in e["lost"]])
+                     for e in (sidecar or {}).get("events", []) if e.get("kind") == "graph_repair")
     rate = float(sidecar["rate"]) if sidecar and "rate" in sidecar else mission.flight.rate
     shaper = SetpointShaper(mission, n, 1.0 / rate)
     acc = MetricsAccumulator(
@@ -198,6 +206,8 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
                 if frames is None:
                     frames = _frames_from(mission, origins)
                 t = round(ms * 1e-3 / h) * h
+                while repairs and repairs[0][0] < t - 1e-9:
+                    law.replace_graph(repair_graph(mission.law.graph, repairs.pop(0)[1]))
                 law.advance(t)
                 ticks.append(t)
                 tick = {

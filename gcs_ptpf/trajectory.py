@@ -41,6 +41,9 @@ class Trajectory:
     vehicle_numbers: list[int] = field(default_factory=list)
     #: (K, N) spray on per sample and vehicle, for a mission with a [spray] field (gcs_ptpf.field)
     spray: NDArray[np.bool_] | None = None
+    #: (M,) obstacle heights (cylinders > 0: ``obstacles`` holds their base centres; spheres 0,
+    #: their centres); None: all spheres (gcs_ptpf.core.obstacles)
+    obstacle_heights: NDArray[np.float64] | None = None
 
     @property
     def count(self) -> int:
@@ -56,6 +59,8 @@ class Trajectory:
             radii=self.radii, dis_saf=self.dis_saf, settling_time=self.settling_time,
             vehicle_numbers=np.array(self.vehicle_numbers),
             **({"spray": self.spray} if self.spray is not None else {}),
+            **({"obstacle_heights": self.obstacle_heights} if self.obstacle_heights is not None
+               else {}),
         )
         return p
 

@@ -12,9 +12,9 @@ import tomllib
 from dataclasses import replace
 from pathlib import Path
 
-from gcs_ptpf.config_reader import Section
+from gcs_ptpf.config_reader import Section, default_of
 from gcs_ptpf.errors import MissionError, UserError
-from gcs_ptpf.mission import Mission, _response
+from gcs_ptpf.mission import FlightSpec, Mission, _response
 from gcs_ptpf.response import PROFILES, SETPOINT_MODES, ResponseModel
 from gcs_ptpf.response import profile as named_profile
 
@@ -24,7 +24,8 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"every vehicle's response: {', '.join(PROFILES)} or a TOML file with "
                              "the [vehicles.response] keys (default: the mission's)")
     parser.add_argument("--setpoint", choices=SETPOINT_MODES, default=None,
-                        help="what is sent to the vehicles (default: the mission's flight.setpoint)")
+                        help="what is sent to the vehicles (default: the mission's flight.setpoint, "
+                             f"{default_of(FlightSpec, 'setpoint')} unless it says)")
     parser.add_argument("--predict", dest="predict", action="store_true", default=None,
                         help="act on the state predicted over the response's dead time + lag")
     parser.add_argument("--no-predict", dest="predict", action="store_false",

@@ -33,8 +33,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from sitl_mock.params import ParamTable, ardupilot_params
-from sitl_mock.vehicle import (
+from sitl_mock.mavdefs import (
     ACC_BITS,
     ACC_LIMIT,
     ACCEPTED,
@@ -67,11 +66,10 @@ from sitl_mock.vehicle import (
     VEL_LIMIT,
     YAW_BIT,
     YAW_RATE_BIT,
-    Kin,
-    MockVehicle,
-    Setpoint,
-    finite_within,
 )
+from sitl_mock.params import ParamTable, ardupilot_params
+from sitl_mock.setpoints import Kin, Setpoint, finite_within
+from sitl_mock.vehicle import MockVehicle
 from sitl_mock.wire import SetpointFields
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3

@@ -9,22 +9,30 @@ Examples::
     sitl-mock --count 4 --loss 0.1 --latency-ms 2:80 --jitter-ms 2:20
 
 Per-vehicle options take ``VALUE`` (all vehicles) or ``I:VALUE`` (vehicle I, 0-based) and may
-be repeated. While running: ``kill -USR1 <pid>`` prints a status line per vehicle; commands on
-stdin (``--stdin``) or as UDP text datagrams to ``--control-port``: ``status``, ``kill I``,
-``silence I``, ``resume I``, ``loss I P``, ``latency I MS``, ``quit`` (``I`` may be ``all``).
+be repeated. Every vehicle has its own link (UDP port pair or TCP port); system ids need only be
+unique per link, so past 255 vehicles they repeat (``--sysid-base``; ``--endpoints-file`` writes
+every vehicle's ports for a ground station). While running: ``kill -USR1 <pid>`` prints a
+status line per vehicle; commands on stdin (``--stdin``) or as UDP text datagrams to
+``--control-port``: ``status``, ``kill I``, ``silence I``, ``resume I``, ``loss I P``,
+``latency I MS``, ``quit`` (``I`` may be ``all``).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
+import json
 import signal
 import socket
 import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from gcs_ptpf.frames import Geodetic
 from sitl_mock import telemetry as tm
@@ -66,10 +74,15 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{PX4_SITL_ORIGIN.lat},{PX4_SITL_ORIGIN.lon},{PX4_SITL_ORIGIN.alt})")
     g.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a vehicle parameter on every vehicle that has it (repeatable)")
+    g.add_argument("--sysid-base", type=int, default=1, metavar="ID",
+                   help="system id of vehicle 0; vehicle i gets 1 + (ID - 1 + i) %% 255 (ids "
+                        "repeat past 255 vehicles: each has its own link; default 1)")
     g = p.add_argument_group("network")
     g.add_argument("--transport", choices=("udp", "tcp", "both"), default="udp")
-    g.add_argument("--base-listen-port", type=int, default=PX4_LISTEN_BASE,
-                   help="vehicle i listens on this + i (UDP, default %(default)s)")
+    g.add_argument("--base-listen-port", type=_port_or_auto, default="auto", metavar="PORT|auto",
+                   help=f"vehicle i listens on this + i (UDP; auto: {PX4_LISTEN_BASE}, or just "
+                        f"past the send range when {PX4_LISTEN_BASE} would overlap it, i.e. "
+                        f"past 40 vehicles)")
     g.add_argument("--base-send-port", type=int, default=PX4_SEND_BASE,
                    help="vehicle i sends to this + i (UDP, default %(default)s)")
     g.add_argument("--bind", default="127.0.0.1", help="address the vehicles bind")
@@ -77,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--tcp-base-port", type=int, default=ARDUPILOT_TCP_BASE,
                    help="TCP server of vehicle i on this + step i (default %(default)s)")
     g.add_argument("--tcp-step", type=int, default=ARDUPILOT_TCP_STEP)
+    g.add_argument("--endpoints-file", metavar="FILE",
+                   help="write every vehicle's index, sysid, autopilot and ports here (JSON)")
     g.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing: a 32-byte key (64 hex digits or base64); every frame "
                         "sent is signed, unsigned, badly signed and replayed frames are refused")
@@ -111,6 +126,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _port_or_auto(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number or 'auto', got {text!r}") from None
+
+
+def listen_base(listen: int | str | None, send: int | None, count: int) -> int | None:
+    """The UDP listen base: ``auto`` is PX4 SITL's 14580 unless the send range would overlap it
+    (more than 40 vehicles with the default 14540), then the first port past the send range."""
+    if listen != "auto":
+        return listen if listen is None else int(listen)
+    if send is None or send + count <= PX4_LISTEN_BASE or PX4_LISTEN_BASE + count <= send:
+        return PX4_LISTEN_BASE
+    return send + count
+
+
 def per_vehicle(specs: list[str], count: int, default: Any, convert: Callable[[str], Any],
                 name: str) -> list[Any]:
     """Expand ``VALUE`` / ``I:VALUE`` specs (comma lists allowed) into one value per vehicle."""
@@ -141,71 +175,78 @@ def _key_value(specs: list[str], name: str) -> dict[str, float]:
     return out
 
 
-def swarm_from_args(args: argparse.Namespace) -> MockSwarm:
-    """Build the swarm the command line describes."""
-    kwargs: dict[str, Any] = {}
+def _mission_options(args: argparse.Namespace) -> tuple[int | None, dict[str, Any], Any, Any]:
+    """(count, swarm keyword arguments, plant, disturbance) from ``--mission`` (if any)."""
     count = args.count
-    plant = None
     disturbance: Any = args.disturbance
-    if args.mission:
-        from gcs_ptpf.mission import load_mission
+    if not args.mission:
+        return count, {}, None, disturbance
+    from gcs_ptpf.mission import load_mission
 
-        m = load_mission(args.mission)
-        if count is not None and count != m.vehicles.count:
-            raise SystemExit(f"sitl-mock: --count {count} but the mission has "
-                             f"{m.vehicles.count} vehicles")
-        count = m.vehicles.count
-        kwargs["spawn"] = m.vehicles.spawn
-        kwargs["origin"] = m.origin
-        kwargs["sysids"] = list(m.vehicles.sysids)
-        plant = m.vehicles.plant
-        if disturbance is None:
-            disturbance = m.make_disturbance()
-        if not args.autopilot:
-            args.autopilot = [",".join(
-                f"{i}:{s.autopilot}" for i, s in enumerate(getattr(m.vehicles, "specs", ()))
-                if s.autopilot in ("px4", "ardupilot"))]
-    count = 1 if count is None else count
-    if "spawn" not in kwargs:
-        import numpy as np
+    m = load_mission(args.mission)
+    if count is not None and count != m.vehicles.count:
+        raise SystemExit(f"sitl-mock: --count {count} but the mission has "
+                         f"{m.vehicles.count} vehicles")
+    kwargs: dict[str, Any] = {"spawn": m.vehicles.spawn, "origin": m.origin,
+                              "sysids": list(m.vehicles.sysids)}
+    if disturbance is None:
+        disturbance = m.make_disturbance()
+    if not args.autopilot:
+        args.autopilot = [",".join(
+            f"{i}:{s.autopilot}" for i, s in enumerate(getattr(m.vehicles, "specs", ()))
+            if s.autopilot in ("px4", "ardupilot"))]
+    return m.vehicles.count, kwargs, m.vehicles.plant, disturbance
 
-        spawn = np.zeros((count, 3))
-        spawn[:, 0] = args.spacing * np.arange(count)
-        kwargs["spawn"] = spawn
-    if args.origin:
-        lat, lon, alt = (float(x) for x in args.origin.split(","))
-        kwargs["origin"] = Geodetic(lat, lon, alt)
-    if args.a_max is not None or args.lag is not None or plant is None:
-        import dataclasses
 
-        base = plant if plant is not None else IdealLimits()
-        plant = dataclasses.replace(
-            base, a_max=base.a_max if args.a_max is None else args.a_max,
-            lag=base.lag if args.lag is None else args.lag, ground=True,
-        )
+def _plant_limits(args: argparse.Namespace, plant: Any) -> Any:
+    """The ideal response's limits: the mission's, or IdealLimits, with --a-max / --lag."""
+    if args.a_max is None and args.lag is None and plant is not None:
+        return plant
+    base = plant if plant is not None else IdealLimits()
+    return dataclasses.replace(
+        base, a_max=base.a_max if args.a_max is None else args.a_max,
+        lag=base.lag if args.lag is None else args.lag, ground=True,
+    )
+
+
+def _stream_rates(args: argparse.Namespace) -> dict[int, float]:
     rates = {}
     for k, v in _key_value(args.rate, "--rate").items():
         if k.upper() not in STREAM_NAMES:
             raise SystemExit(f"sitl-mock: --rate: unknown stream {k!r}; "
                              f"choose from {', '.join(STREAM_NAMES)}")
         rates[STREAM_NAMES[k.upper()]] = v
+    return rates
+
+
+def swarm_from_args(args: argparse.Namespace) -> MockSwarm:
+    """Build the swarm the command line describes."""
+    count, kwargs, plant, disturbance = _mission_options(args)
+    count = 1 if count is None else count
+    if "spawn" not in kwargs:
+        spawn = np.zeros((count, 3))
+        spawn[:, 0] = args.spacing * np.arange(count)
+        kwargs["spawn"] = spawn
+    if args.origin:
+        lat, lon, alt = (float(x) for x in args.origin.split(","))
+        kwargs["origin"] = Geodetic(lat, lon, alt)
     dparams = {"amplitude": args.gust_amplitude} if disturbance == "gusts" else None
-    transport = args.transport
     return MockSwarm(
         count,
+        sysid_base=args.sysid_base,
         autopilot=per_vehicle(args.autopilot, count, "px4", str, "--autopilot"),
-        transport=transport,
+        transport=args.transport,
         bind=args.bind,
         target_host=args.target,
-        base_listen_port=args.base_listen_port,
+        base_listen_port=listen_base(args.base_listen_port, args.base_send_port, count),
         base_send_port=args.base_send_port,
         base_tcp_port=args.tcp_base_port,
         tcp_step=args.tcp_step,
         speedup=args.speedup,
         physics_rate=args.physics_rate,
         telemetry_rate=args.telemetry_rate,
-        stream_rates=rates,
-        plant=plant,
+        stream_rates=_stream_rates(args),
+        plant=_plant_limits(args, plant),
         response=(per_vehicle(args.response, count, None, str, "--response")
                   if args.response else None),
         disturbance=disturbance,
@@ -256,16 +297,8 @@ def control(swarm: MockSwarm, line: str) -> str:
     return f"error: unknown command {line.strip()!r}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        swarm = swarm_from_args(args)
-    except OSError as e:
-        print(f"sitl-mock: cannot open the vehicles' ports: {e}", file=sys.stderr)
-        return 2
-    except ValueError as e:
-        print(f"sitl-mock: {e}", file=sys.stderr)
-        return 2
+def print_endpoints(swarm: MockSwarm, args: argparse.Namespace) -> None:
+    """The first vehicles' endpoints on stdout; all of them in ``--endpoints-file``."""
     n = swarm.count
     for i in range(min(n, 3)):
         where = []
@@ -277,11 +310,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"vehicle {i}: sysid {swarm.sysids[i]} {swarm.dialects[i]} {'; '.join(where)}")
     if n > 3:
         print(f"... {n} vehicles (ports continue by +1; TCP by +{args.tcp_step})")
+    if args.endpoints_file:
+        Path(args.endpoints_file).write_text(json.dumps(
+            {"bind": args.bind, "target": args.target, "vehicles": swarm.endpoints_table()},
+            indent=1) + "\n")
+        print(f"endpoints of all {n} vehicles: {args.endpoints_file}")
     sys.stdout.flush()
 
-    quit_flag = threading.Event()
-    status_flag = threading.Event()
 
+def install_signals(quit_flag: threading.Event, status_flag: threading.Event) -> None:
+    """SIGINT/SIGTERM stop the swarm, SIGUSR1 prints the status lines."""
     def on_signal(signum: int, frame: object) -> None:
         if signum == getattr(signal, "SIGUSR1", None):
             status_flag.set()
@@ -294,50 +332,69 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(signal, "SIGUSR1"):
             signal.signal(signal.SIGUSR1, on_signal)
 
-    def serve(lines: Callable[[], tuple[str, Callable[[str], None]] | None]) -> None:
-        while not quit_flag.is_set():
-            item = lines()
-            if item is None:
-                return
-            line, reply = item
-            out = control(swarm, line)
-            if out == "quit":
-                quit_flag.set()
-                reply("ok quit")
-                return
-            if out:
-                reply(out)
 
-    threads = []
-    if args.stdin:
-        def stdin_lines() -> tuple[str, Callable[[str], None]] | None:
-            line = sys.stdin.readline()
-            if not line:
+Lines = Callable[[], tuple[str, Callable[[str], None]] | None]
+
+
+def serve_control(swarm: MockSwarm, lines: Lines, quit_flag: threading.Event) -> None:
+    """Answer control commands from ``lines`` (a line and how to reply) until ``quit``."""
+    while not quit_flag.is_set():
+        item = lines()
+        if item is None:
+            return
+        line, reply = item
+        out = control(swarm, line)
+        if out == "quit":
+            quit_flag.set()
+            reply("ok quit")
+            return
+        if out:
+            reply(out)
+
+
+def _stdin_lines() -> tuple[str, Callable[[str], None]] | None:
+    line = sys.stdin.readline()
+    if not line:
+        return None
+    return line, lambda s: print(s, flush=True)
+
+
+def _udp_lines(sock: socket.socket, quit_flag: threading.Event) -> Lines:
+    def lines() -> tuple[str, Callable[[str], None]] | None:
+        while not quit_flag.is_set():
+            try:
+                data, addr = sock.recvfrom(4096)
+            except TimeoutError:
+                continue
+            except OSError:
                 return None
-            return line, lambda s: print(s, flush=True)
-        threads.append(threading.Thread(target=serve, args=(stdin_lines,), daemon=True))
+            return data.decode("utf-8", "replace"), (
+                lambda s, a=addr: sock.sendto(s.encode()[:65000], a))
+        return None
+    return lines
+
+
+def start_control(swarm: MockSwarm, args: argparse.Namespace,
+                  quit_flag: threading.Event) -> socket.socket | None:
+    """Control threads for ``--stdin`` and ``--control-port``; returns the UDP socket."""
+    sources: list[Lines] = []
+    if args.stdin:
+        sources.append(_stdin_lines)
     ctl_sock = None
     if args.control_port is not None:
         ctl_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         ctl_sock.bind((args.bind, args.control_port))
         ctl_sock.settimeout(0.2)
-        sock = ctl_sock
+        sources.append(_udp_lines(ctl_sock, quit_flag))
+    for lines in sources:
+        threading.Thread(target=serve_control, args=(swarm, lines, quit_flag),
+                         daemon=True).start()
+    return ctl_sock
 
-        def udp_lines() -> tuple[str, Callable[[str], None]] | None:
-            while not quit_flag.is_set():
-                try:
-                    data, addr = sock.recvfrom(4096)
-                except TimeoutError:
-                    continue
-                except OSError:
-                    return None
-                return data.decode("utf-8", "replace"), (
-                    lambda s, a=addr: sock.sendto(s.encode()[:65000], a))
-            return None
-        threads.append(threading.Thread(target=serve, args=(udp_lines,), daemon=True))
-    for th in threads:
-        th.start()
 
+def stop_condition(swarm: MockSwarm, args: argparse.Namespace, quit_flag: threading.Event,
+                   status_flag: threading.Event) -> Callable[[], bool]:
+    """What the loop asks between iterations: print status when due; stop at --duration/quit."""
     next_status = time.monotonic() + args.status_interval if args.status_interval > 0 else None
 
     def until() -> bool:
@@ -350,6 +407,24 @@ def main(argv: list[str] | None = None) -> int:
         if args.duration is not None and swarm.sim_time >= args.duration:
             return True
         return quit_flag.is_set()
+    return until
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        swarm = swarm_from_args(args)
+    except OSError as e:
+        print(f"sitl-mock: cannot open the vehicles' ports: {e}", file=sys.stderr)
+        return 2
+    except ValueError as e:
+        print(f"sitl-mock: {e}", file=sys.stderr)
+        return 2
+    print_endpoints(swarm, args)
+    quit_flag = threading.Event()
+    status_flag = threading.Event()
+    install_signals(quit_flag, status_flag)
+    ctl_sock = start_control(swarm, args, quit_flag)
 
     def behind(lag: float) -> None:
         print(f"sitl-mock: warning: {lag * 1e3:.0f} ms behind real time x {args.speedup:g}",
@@ -357,7 +432,7 @@ def main(argv: list[str] | None = None) -> int:
 
     swarm.on_behind = behind
     try:
-        swarm.run_forever(until, freeze_gc=True)
+        swarm.run_forever(stop_condition(swarm, args, quit_flag, status_flag), freeze_gc=True)
     except KeyboardInterrupt:
         pass
     finally:

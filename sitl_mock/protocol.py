@@ -26,13 +26,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from sitl_mock import telemetry as tm
 from sitl_mock import wire
 from sitl_mock.links import LinkCounters
-from sitl_mock.vehicle import (
-    ACCEPTED,
-    DENIED,
-    UNSUPPORTED,
-    Kin,
-    MockVehicle,
-)
+from sitl_mock.mavdefs import ACCEPTED, DENIED, UNSUPPORTED
+from sitl_mock.setpoints import Kin
+from sitl_mock.vehicle import MockVehicle
 
 CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 CMD_GET_HOME_POSITION = 410

@@ -21,7 +21,9 @@ from numpy.typing import NDArray
 from gcs_ptpf.frames import Geodetic, geodetic_from_enu
 from sitl_mock import wire
 from sitl_mock.control import G
-from sitl_mock.vehicle import GROUND_EPS, Kin, MockVehicle
+from sitl_mock.mavdefs import GROUND_EPS
+from sitl_mock.setpoints import Kin
+from sitl_mock.vehicle import MockVehicle
 
 # Message ids.
 HEARTBEAT = 0
@@ -185,6 +187,59 @@ class TelemetryEncoder:
                 yield i, self.home_position(i, t)
         elif msgid == GPS_RAW_INT:
             yield from self._gps_raw(idx, t, P, Q, yaw)
+
+    def encode_batch(
+        self,
+        msgid: int,
+        idx: NDArray[np.intp],
+        t: float,
+        P: NDArray[np.float64],
+        Q: NDArray[np.float64],
+        A: NDArray[np.float64],
+        yaw: NDArray[np.float64],
+        yaw_rate: NDArray[np.float64],
+    ) -> tuple[list[int], list[bytes]]:
+        """:meth:`encode` as (vehicle indices, frames), the bulk streams packed in one loop
+        (:func:`sitl_mock.wire.frames_for`); the same bytes."""
+        il: list[int] = idx.tolist()
+        if msgid == LOCAL_POSITION_NED:
+            d = P[idx] - self.spawn[idx]
+            q = Q[idx]
+            rows = np.column_stack([d[:, 1], d[:, 0], 0.0 - d[:, 2], q[:, 1], q[:, 0],
+                                    0.0 - q[:, 2]]).tolist()
+            return il, wire.frames_for(wire.LOCAL_POSITION_NED, self.framers, il, rows,
+                                       self._boot_ms(il, t))
+        if msgid == ATTITUDE:
+            roll, pitch = tilt_from_accel(A[idx], yaw[idx])
+            zero = np.zeros(len(il))
+            rows = np.column_stack([roll, pitch, yaw[idx], zero, zero, yaw_rate[idx]]).tolist()
+            return il, wire.frames_for(wire.ATTITUDE, self.framers, il, rows,
+                                       self._boot_ms(il, t))
+        if msgid == GLOBAL_POSITION_INT:
+            return il, wire.frames_for(wire.GLOBAL_POSITION_INT, self.framers, il,
+                                       self._global_rows(idx, P, Q, yaw), self._boot_ms(il, t))
+        pairs = list(self.encode(msgid, idx, t, P, Q, A, yaw, yaw_rate))
+        return [i for i, _ in pairs], [b for _, b in pairs]
+
+    def _boot_ms(self, il: list[int], t: float) -> list[int]:
+        """time_boot_ms of vehicles ``il`` (:meth:`MockVehicle.time_boot_ms`, inlined)."""
+        vs = self.vehicles
+        return [int((t - vs[i].boot_time) * 1000.0) & 0xFFFFFFFF for i in il]
+
+    def _global_rows(
+        self, idx: NDArray[np.intp], P: NDArray, Q: NDArray, yaw: NDArray
+    ) -> list[list[int]]:
+        """GLOBAL_POSITION_INT fields after time_boot_ms: lat lon alt rel_alt vx vy vz hdg."""
+        lat, lon, alt = geodetic_from_enu(P[idx], self.geo_origin)
+        q = np.clip(np.rint(Q[idx] * 100.0), -32767, 32767).astype(np.int64)
+        hdg = (np.rint(np.degrees(yaw[idx]) * 100.0).astype(np.int64)) % 36000
+        home_z = np.array([self.vehicles[i].home[2] for i in idx.tolist()])
+        rel = np.rint((P[idx, 2] - home_z) * 1000.0).astype(np.int64)
+        rows: list[list[int]] = np.column_stack([
+            np.rint(lat * 1e7).astype(np.int64), np.rint(lon * 1e7).astype(np.int64),
+            np.rint(alt * 1e3).astype(np.int64), rel, q[:, 1], q[:, 0], -q[:, 2], hdg,
+        ]).tolist()
+        return rows
 
     def _local_position(
         self, idx: NDArray[np.intp], t: float, P: NDArray, Q: NDArray

@@ -14,11 +14,18 @@ fast path and pymavlink share that sequence counter) and one pymavlink parser pe
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_ptpf.mavlink.wire import MAGIC_V2, Frame, MessageSpec, pack_frame, spec, split_datagram
+
+try:  # the C CRC the ground station's codec uses too (gcs_ptpf.crc), called without its wrapper
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - depends on the environment
+    from gcs_ptpf.crc import crc16_hqx as _crc16
 
 LOCAL_POSITION_NED = spec(mavlink2.MAVLink_local_position_ned_message)
 HEARTBEAT = spec(mavlink2.MAVLink_heartbeat_message)
@@ -54,6 +61,36 @@ class Framer:
         return buf
 
 
+_HEADER = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sys comp msgid (24 bit)
+_CRC = struct.Struct("<H")
+
+
+def frames_for(
+    ms: MessageSpec, framers: Sequence[Framer], idx: Sequence[int],
+    rows: Sequence[Sequence[Any]], lead: Sequence[int] | None = None,
+) -> list[bytes]:
+    """``Framer.frame(ms, *fields)`` for many vehicles: frame k is vehicle ``idx[k]``'s, with
+    fields ``(lead[k], *rows[k])`` (or ``rows[k]``), byte for byte what :func:`pack_frame`
+    gives, each vehicle's sequence number advanced. One tight loop instead of four calls per
+    frame: telemetry is tens of thousands of frames a second at 1000 vehicles."""
+    pack = ms.packer.pack
+    header = _HEADER.pack
+    crc = _CRC.pack
+    extra = bytes((ms.crc_extra,))
+    lo, hi = ms.msgid & 0xFFFF, ms.msgid >> 16
+    out = []
+    firsts: Sequence[Any] = lead if lead is not None else [None] * len(idx)
+    for i, first, r in zip(idx, firsts, rows, strict=True):
+        fr = framers[i]
+        mav = fr.mav
+        seq = mav.seq
+        payload = (pack(*r) if lead is None else pack(first, *r)).rstrip(b"\0") or b"\0"
+        body = header(MAGIC_V2, len(payload), 0, 0, seq, fr.sysid, fr.compid, lo, hi) + payload
+        out.append(body + crc(_crc16(body[1:] + extra, 0xFFFF)))
+        mav.seq = (seq + 1) & 0xFF  # after packing, as Framer.frame
+    return out
+
+
 def new_parser() -> Any:
     """A pymavlink MAVLink 2 parser that reports bad data instead of raising."""
     parser = mavlink2.MAVLink(None)
@@ -86,6 +123,8 @@ class SetpointFields(NamedTuple):
 
 _SP = SET_POSITION_TARGET_LOCAL_NED
 _SP_ID = _SP.msgid.to_bytes(3, "little")
+_SP_FULL = 10 + _SP.length + 2  # header, payload, CRC
+_SP_EXTRA = bytes((_SP.crc_extra,))
 
 
 def fast_setpoint(buf: bytes) -> SetpointFields | None:
@@ -97,6 +136,11 @@ def fast_setpoint(buf: bytes) -> SetpointFields | None:
     """
     if len(buf) < 12 or buf[0] != MAGIC_V2 or buf[7:10] != _SP_ID:  # cheap: most are not
         return None
+    if len(buf) == _SP_FULL and buf[1] == _SP.length and buf[2] == 0:
+        # The common case, a whole untruncated unsigned frame: the same checks, inline.
+        if buf[63] | buf[64] << 8 != _crc16(buf[1:63] + _SP_EXTRA, 0xFFFF):
+            return None
+        return SetpointFields(buf[5], buf[6], *_SP.packer.unpack_from(buf, 10))
     f = next(split_datagram(buf), None)
     if not isinstance(f, Frame) or len(f.raw) != len(buf) or buf[1] == 0:
         return None

@@ -129,15 +129,7 @@ def _big(paper_dict: dict[str, Any], n: int, on_slot: bool = True) -> dict[str, 
 def test_offline_mission_accepts_more_than_255_vehicles(paper_dict: dict[str, Any]) -> None:
     m = parse_mission(_big(paper_dict, 300), source=SRC)
     assert m.vehicles.count == 300
-    assert m.vehicles.specs[-1].sysid == 300  # meaningful only live, where it is refused
-
-
-def test_live_refuses_a_system_id_past_255(paper_dict: dict[str, Any]) -> None:
-    from gcs_ptpf.live.command import resolve_endpoints
-
-    m = parse_mission(_big(paper_dict, 300), source=SRC)
-    with pytest.raises(ValueError, match=r"^vehicle 256: system id 256 is outside MAVLink's 1\.\.255"):
-        resolve_endpoints(m, {})
+    assert m.vehicles.specs[-1].sysid == 45  # ids cycle 1..255, unique per link (test_sysid_per_link.py)
 
 
 def test_initial_error_message_at_250_vehicles_is_summarised(paper_dict: dict[str, Any]) -> None:

@@ -8,7 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
-from pymavlink.generator.mavcrc import x25crc_slow
+
+try:  # the pure-Python reference in newer pymavlink; in 2.4.40 x25crc is the pure one
+    from pymavlink.generator.mavcrc import x25crc_slow
+except ImportError:  # pymavlink 2.4.40, the declared range's lower end
+    from pymavlink.generator.mavcrc import x25crc as x25crc_slow
 
 from gcs_ptpf.crc import crc16, crc16_hqx
 from gcs_ptpf.mavlink.wire import (

@@ -37,12 +37,19 @@ terms steer across the line of sight and brake the closing speed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from gcs_ptpf.core.jit import kernel
+from gcs_ptpf.core.obstacles import (
+    CYLINDER,
+    SPHERE,
+    ObstacleArrays,
+    axis_distance,
+    capsule_approach,
+)
 
 #: cap on |grad_P x + grad_Q x| per pair, so the push is bounded whatever the crossing speed
 GRAD_CAP = 3.0
@@ -52,21 +59,28 @@ GRAD_CAP = 3.0
 class AvoidanceParams:
     """Collision prediction and repulsion settings (paper: dis_saf = 1 m, K3 = 15)."""
 
-    K3: NDArray[np.float64]
-    dis_saf: float = 1.0
-    horizon: float = 5.0
-    a_brake: float = 10.0
-    min_clearance: float = 0.1
-    rel_speed_eps: float = 1e-6
-    form: str = "bounded"  # "bounded" or "printed-experimental"
-    sigma_epsilon: float = 0.05  # the printed form's sigma-norm parameter (9)
+    # The defaults are the mission's ([avoidance], docs/missions.md); the metadata holds the
+    # mission file's checks (gcs_ptpf/config_reader.py read_fields), ``toml=False``: not a key.
+    K3: NDArray[np.float64] = field(default_factory=lambda: np.full(3, 15.0), metadata={"gt": 0})
+    dis_saf: float = field(default=1.0, metadata={"gt": 0})
+    horizon: float = field(default=5.0, metadata={"ge": 0})
+    a_brake: float = field(default=10.0, metadata={
+        "gt": 0, "derived": "`vehicles.a_max` (10 when inf)"})
+    min_clearance: float = field(default=0.1, metadata={"gt": 0})
+    rel_speed_eps: float = field(default=1e-6, metadata={"toml": False})
+    form: str = field(default="bounded", metadata={"choices": ("bounded", "printed-experimental")})
+    sigma_epsilon: float = field(default=0.05, metadata={"gt": 0})  # the printed form's sigma (9)
     # Vehicle-vehicle avoidance (gcs_ptpf/core/separation.py, docs/separation.md): the other
     # vehicles are moving obstacles of radius ``separation`` (centre distance wanted).
     vehicles: bool = True
-    separation: float = 1.5  # m, vehicles.separation
-    vehicle_margin: float = 1.5  # m: active when the predicted miss < separation + this
-    vehicle_cap: float = 10.0  # m/s^2: bound on the sum of a vehicle's vehicle pushes
-    vehicle_lateral: float = 0.5  # weight of the sidestep to the right of the line of sight
+    separation: float = field(default=1.5, metadata={"toml": False})  # m, vehicles.separation
+    #: m: active when the predicted miss < separation + this (> min_clearance: checked below)
+    vehicle_margin: float = field(default=1.5, metadata={"gt": 0})
+    #: m/s^2: bound on the sum of a vehicle's vehicle pushes
+    vehicle_cap: float = field(default=10.0, metadata={
+        "gt": 0, "derived": "`controller.a_max` (else the default `a_brake`)"})
+    #: weight of the sidestep to the right of the line of sight
+    vehicle_lateral: float = field(default=0.5, metadata={"ge": 0})
 
     def __post_init__(self) -> None:
         if not self.dis_saf > 0:
@@ -160,49 +174,102 @@ def pair_gradients(
 
 
 @kernel
-def prediction_kernel(
-    P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, c: NDArray
-) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray]:
-    """(4)-(8) for all N x M pairs. Returns d, Q_ib, dt, dis_min, beta, dis_brake, clearance
-    (N, M) and n_ib, Q_i - Q_ob (N, M, 3)."""
-    n, m = P.shape[0], P_ob.shape[0]
-    rel = (P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)).reshape(n * m, 3)
-    vrel = (Q.reshape(n, 1, 3) - Q_ob.reshape(1, m, 3)).reshape(n * m, 3)
-    rad = (np.zeros((n, 1)) + radius.reshape(1, m)).reshape(n * m)
+def obstacle_pairs(
+    P: NDArray, Q: NDArray, ob: ObstacleArrays, ii: NDArray, bb: NDArray, c: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
+           NDArray]:
+    """(4)-(8) for K vehicle-obstacle pairs (vehicle ``ii``, obstacle ``bb``), every obstacle
+    a vertical capsule (:mod:`gcs_ptpf.core.obstacles`): (4) and (8) on the line of sight to the
+    nearest point of the obstacle's axis segment, (5)-(7) the closest approach of the path to
+    the segment (:func:`~gcs_ptpf.core.obstacles.capsule_approach`). A sphere (height 0) gets
+    the printed (4)-(8) with P_ob its centre, bit for bit. Returns d, Q_ib, dt, dis_min, beta,
+    dis_brake, clearance (K,), n_ib, Q_i - Q_ob (K, 3) and ``beside`` (K,): the nearest axis
+    point is inside the segment (a cylinder's side: n_ib is horizontal)."""
+    base = P[ii] - ob.position[bb]
+    vrel = Q[ii] - ob.velocity[bb]
+    h = ob.height[bb]
+    rad = ob.radius[bb]
+    w = base[:, 2]
+    beside = (w > 0.0) & (w < h)
+    rel = base.copy()
+    rel[:, 2] -= np.minimum(np.maximum(w, 0.0), h)
     d, closing, dt, dmin, threat, brake, clearance, unit = pair_prediction(rel, vrel, rad, c)
+    tall = h > 0.0
+    if tall.any():
+        dt_c, dmin_c, _now = capsule_approach(base, vrel, h, c)
+        dt = np.where(tall, dt_c, dt)
+        dmin = np.where(tall, dmin_c, dmin)
+        threat = dmin <= rad + c[0]
+    return d, closing, dt, dmin, threat, brake, clearance, unit, vrel, beside
+
+
+@kernel
+def obstacle_gradients(
+    d: NDArray, closing: NDArray, unit: NDArray, vrel: NDArray, beside: NDArray, a_brake: float
+) -> tuple[NDArray, NDArray]:
+    """:func:`pair_gradients` for obstacle pairs: beside a cylinder the line of sight is
+    horizontal and does not turn as the vehicle moves vertically, so the derivative of n_ib in
+    (29) drops the vertical relative velocity: ``Q_perp -= (Q_perp . e_z) e_z`` there."""
+    gP, gQ = pair_gradients(d, closing, unit, vrel, a_brake)
+    if beside.any():
+        cc = np.maximum(-closing, 0.0) / a_brake
+        gP[:, 2] -= np.where(beside, cc * vrel[:, 2] / np.maximum(d, 1e-12), 0.0)
+    return gP, gQ
+
+
+@kernel
+def all_pairs(n: int, m: int) -> tuple[NDArray, NDArray]:
+    """Every (vehicle, obstacle) pair, vehicle-major: indices (n m,) each."""
+    ii = np.repeat(np.arange(n), m)
+    bb = np.arange(n * m) % max(m, 1)
+    return ii, bb
+
+
+@kernel
+def prediction_kernel(
+    P: NDArray, Q: NDArray, ob: ObstacleArrays, c: NDArray
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
+           NDArray]:
+    """(4)-(8) for all N x M pairs (:func:`obstacle_pairs`). Returns d, Q_ib, dt, dis_min,
+    beta, dis_brake, clearance (N, M), n_ib, Q_i - Q_ob (N, M, 3) and beside (N, M)."""
+    n, m = P.shape[0], ob.position.shape[0]
+    ii, bb = all_pairs(n, m)
+    d, closing, dt, dmin, threat, brake, clearance, unit, vrel, beside = obstacle_pairs(
+        P, Q, ob, ii, bb, c)
     return (d.reshape(n, m), closing.reshape(n, m), dt.reshape(n, m), dmin.reshape(n, m),
             threat.reshape(n, m), brake.reshape(n, m), clearance.reshape(n, m),
-            unit.reshape(n, m, 3), vrel.reshape(n, m, 3))
+            unit.reshape(n, m, 3), vrel.reshape(n, m, 3), beside.reshape(n, m))
 
 
 @kernel
 def repulsion_kernel(
-    P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, K3: NDArray,
-    c: NDArray,
+    P: NDArray, Q: NDArray, ob: ObstacleArrays, K3: NDArray, c: NDArray,
 ) -> tuple[NDArray, NDArray]:
     """Bounded, velocity-aware repulsion (N, 3) and the (N, M) mask of active pairs.
 
-    Broad phase on all N x M centre distances (a push needs ``d - R <= dis_saf + dis_brake``,
-    and ``dis_brake`` is bounded by the fastest closing speed), then (4)-(8) and the push for the
-    candidate pairs only: O(N M) array work plus O(candidates), no Python loop over pairs.
+    Broad phase on all N x M distances to the obstacles' axes (a push needs
+    ``d - R <= dis_saf + dis_brake``, and ``dis_brake`` is bounded by the fastest closing
+    speed), then (4)-(8) and the push for the candidate pairs only: O(N M) array work plus
+    O(candidates), no Python loop over pairs.
     """
-    n, m = P.shape[0], P_ob.shape[0]
+    n, m = P.shape[0], ob.position.shape[0]
     active = np.zeros((n, m), dtype=np.bool_)
     u = np.zeros((n, 3))
+    if n == 0 or m == 0:
+        return u, active
+    Q_ob = ob.velocity
     vmax = np.sqrt((Q * Q).sum(axis=1).max()) + np.sqrt((Q_ob * Q_ob).sum(axis=1).max())
     reach = c[0] + vmax * vmax / (2.0 * c[2])
-    rel = P.reshape(n, 1, 3) - P_ob.reshape(1, m, 3)
-    gap = np.sqrt((rel * rel).sum(axis=2)) - radius.reshape(1, m)
+    gap = axis_distance(P, ob) - ob.radius.reshape(1, m)
     ii, bb = np.nonzero(gap <= reach)
     if ii.size == 0:
         return u, active
-    vrel = Q[ii] - Q_ob[bb]
-    d, closing, _dt, _dmin, threat, _brake, clearance, unit = pair_prediction(
-        P[ii] - P_ob[bb], vrel, radius[bb], c)
+    d, closing, _dt, _dmin, threat, _brake, clearance, unit, vrel, beside = obstacle_pairs(
+        P, Q, ob, ii, bb, c)
     on = threat & (clearance <= c[0])
     if not on.any():
         return u, active
-    gP, gQ = pair_gradients(d, closing, unit, vrel, c[2])
+    gP, gQ = obstacle_gradients(d, closing, unit, vrel, beside, c[2])
     grad = gP + gQ
     # Bounded by construction: a fast crossing makes c |Q_perp| / d large; cap the direction's norm.
     gnorm = np.sqrt((grad * grad).sum(axis=1))
@@ -219,13 +286,14 @@ def repulsion_kernel(
 
 @kernel
 def printed_avoidance_kernel(
-    P: NDArray, Q: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, K3: NDArray,
-    c: NDArray, r2: NDArray, mu2: NDArray, a_max: float,
+    P: NDArray, Q: NDArray, ob: ObstacleArrays, K3: NDArray, c: NDArray, r2: NDArray,
+    mu2: NDArray, a_max: float,
 ) -> tuple[NDArray, NDArray]:
     """EXPERIMENTAL: the avoidance term of (19) as printed; see :func:`printed_avoidance_experimental`."""
-    n, m = P.shape[0], P_ob.shape[0]
-    d, closing, _dt, _dmin, threat, _brake, _clear, unit, vrel = prediction_kernel(
-        P, Q, P_ob, Q_ob, radius, c)
+    n, m = P.shape[0], ob.position.shape[0]
+    d, closing, _dt, _dmin, threat, _brake, _clear, unit, vrel, _beside = prediction_kernel(
+        P, Q, ob, c)
+    radius = ob.radius
     z = d + closing * closing / (2.0 * a_max)  # dis - dis_brake with the printed sign of (8)
     eps = c[5]
     sig = (np.sqrt(1.0 + eps * z * z) - 1.0) / eps  # (9)
@@ -242,6 +310,17 @@ def printed_avoidance_kernel(
     return -K3 * total * Q / (safe_r2 * mu2), active
 
 
+def obstacle_arrays(
+    P_ob: ArrayLike, Q_ob: ArrayLike, radius: ArrayLike, height: ArrayLike | None = None
+) -> ObstacleArrays:
+    """Spheres (``height`` None) or capsules as the kernels take them."""
+    p, v, r = _f(P_ob, Q_ob, radius)
+    m = r.shape[0]
+    h = np.zeros(m) if height is None else np.ascontiguousarray(height, dtype=float).reshape(m)
+    kind = np.where(h > 0, CYLINDER, SPHERE).astype(np.int64)
+    return ObstacleArrays(p.reshape(-1, 3), v.reshape(-1, 3), r.reshape(-1), h, kind)
+
+
 def predict_collisions(
     P: NDArray[np.float64],
     Q: NDArray[np.float64],
@@ -249,10 +328,12 @@ def predict_collisions(
     Q_ob: NDArray[np.float64],
     radius: NDArray[np.float64],
     params: AvoidanceParams,
+    height: NDArray[np.float64] | None = None,
 ) -> tuple[Prediction, NDArray[np.float64], NDArray[np.float64]]:
-    """Collision prediction (4)-(8) for all N x M pairs; also returns n_ib and Q_i - Q_ob."""
-    d, closing, dt, dmin, threat, brake, clearance, unit, vrel = prediction_kernel(
-        *_f(P, Q, P_ob, Q_ob, radius), avoidance_constants(params))
+    """Collision prediction (4)-(8) for all N x M pairs; also returns n_ib and Q_i - Q_ob.
+    ``height`` (M,): the obstacles are vertical capsules (cylinders) of these heights."""
+    d, closing, dt, dmin, threat, brake, clearance, unit, vrel, _b = prediction_kernel(
+        *_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius, height), avoidance_constants(params))
     return Prediction(d, closing, dt, dmin, threat, brake, clearance), unit, vrel
 
 
@@ -263,14 +344,15 @@ def clearance_and_gradients(
     Q_ob: NDArray[np.float64],
     radius: NDArray[np.float64],
     params: AvoidanceParams,
+    height: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Clearance x (N, M) after braking (8) and its gradients w.r.t. P_i and Q_i (N, M, 3)."""
     c = avoidance_constants(params)
-    d, closing, _dt, _dmin, _thr, _brake, clearance, unit, vrel = prediction_kernel(
-        *_f(P, Q, P_ob, Q_ob, radius), c)
+    d, closing, _dt, _dmin, _thr, _brake, clearance, unit, vrel, beside = prediction_kernel(
+        *_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius, height), c)
     n, m = clearance.shape
-    gP, gQ = pair_gradients(d.ravel(), closing.ravel(), unit.reshape(-1, 3), vrel.reshape(-1, 3),
-                            float(c[2]))
+    gP, gQ = obstacle_gradients(d.ravel(), closing.ravel(), unit.reshape(-1, 3),
+                                vrel.reshape(-1, 3), beside.ravel(), float(c[2]))
     return clearance, gP.reshape(n, m, 3), gQ.reshape(n, m, 3)
 
 
@@ -281,13 +363,15 @@ def repulsion(
     Q_ob: NDArray[np.float64],
     radius: NDArray[np.float64],
     params: AvoidanceParams,
+    height: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Bounded, velocity-aware repulsion (N, 3) and the (N, M) mask of active pairs.
 
-    Active pairs: predicted threat (beta = 1) and clearance within ``dis_saf``.
+    Active pairs: predicted threat (beta = 1) and clearance within ``dis_saf``. ``height``
+    (M,): the obstacles are vertical capsules (cylinders) of these heights.
     """
-    return repulsion_kernel(*_f(P, Q, P_ob, Q_ob, radius), np.asarray(params.K3, dtype=float),
-                            avoidance_constants(params))
+    return repulsion_kernel(*_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius, height),
+                            np.asarray(params.K3, dtype=float), avoidance_constants(params))
 
 
 def _f(*arrays: NDArray) -> tuple[NDArray, ...]:
@@ -324,7 +408,7 @@ def printed_avoidance_experimental(
     do not fly it. Returned with the sign of (19) applied (u = -K2 r2 + this).
     """
     return printed_avoidance_kernel(
-        *_f(P, Q, P_ob, Q_ob, radius), np.asarray(params.K3, dtype=float),
+        *_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius), np.asarray(params.K3, dtype=float),
         avoidance_constants(params), *_f(r2, mu2), float(a_max))
 
 

@@ -30,7 +30,7 @@ it enters explicitly, as printed, and chatters.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -43,13 +43,17 @@ from gcs_ptpf.core.reference import Reference
 class FilterParams:
     """Gains of (13) and of the bound estimator. The paper: c0 = 2, c1 = 6, c2 = 12."""
 
-    c0: float = 2.0
-    c1: float = 6.0
-    c2: float = 12.0
-    switch: str = "tanh"  # "tanh" or "sign"
-    width: float = 0.01  # tanh boundary layer [m/s-ish: s has units of c2 * m]
-    estimator_gain: float = 1.0
-    max_substep: float = 0.02  # s; filter sub-step inside one control interval
+    # The defaults are the mission's ([filter], docs/missions.md); the metadata holds the
+    # mission file's checks (gcs_ptpf/config_reader.py read_fields).
+    c0: float = field(default=2.0, metadata={"gt": 0})
+    c1: float = field(default=6.0, metadata={"gt": 0})
+    c2: float = field(default=12.0, metadata={"gt": 0})
+    switch: str = field(default="tanh", metadata={"choices": ("tanh", "sign")})
+    #: tanh boundary layer [m/s-ish: s has units of c2 * m]
+    width: float = field(default=0.01, metadata={"gt": 0})
+    estimator_gain: float = field(default=1.0, metadata={"gt": 0})
+    #: s; filter sub-step inside one control interval
+    max_substep: float = field(default=0.02, metadata={"gt": 0})
 
     def __post_init__(self) -> None:
         if not self.c0 >= 1:

@@ -11,7 +11,7 @@ tests/core/test_core_separation.py).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -42,47 +42,12 @@ from gcs_ptpf.core.filters import (
     substep_count,
 )
 from gcs_ptpf.core.jit import choose, compiled, kernel
+from gcs_ptpf.core.obstacles import NO_OBSTACLES, ObstacleArrays, Obstacles
+from gcs_ptpf.core.obstacles import ObstacleField as ObstacleField  # re-exported for the drivers
 from gcs_ptpf.core.reference import Reference
+from gcs_ptpf.core.repair import GraphRepair
 from gcs_ptpf.core.separation import vehicle_repulsion_kernel
-from gcs_ptpf.core.topology import Graph
-
-
-@dataclass(frozen=True)
-class ObstacleField:
-    """Spherical obstacles moving at constant velocity: ``P_ob(t) = P_ob(0) + Q_ob t``."""
-
-    position0: NDArray[np.float64]  # (M, 3)
-    velocity: NDArray[np.float64]  # (M, 3)
-    radius: NDArray[np.float64]  # (M,)
-
-    @classmethod
-    def empty(cls) -> ObstacleField:
-        return cls(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
-
-    @property
-    def count(self) -> int:
-        return self.radius.shape[0]
-
-    def at(self, t: float) -> Obstacles:
-        return Obstacles(self.position0 + self.velocity * t, self.velocity, self.radius)
-
-    def positions(self, t: ArrayLike) -> NDArray[np.float64]:
-        """Obstacle centres at times t: (..., M, 3)."""
-        ts = np.asarray(t, dtype=float)[..., None, None]
-        return self.position0 + self.velocity * ts
-
-
-@dataclass(frozen=True)
-class Obstacles:
-    """A snapshot of obstacle states at one instant."""
-
-    position: NDArray[np.float64]
-    velocity: NDArray[np.float64]
-    radius: NDArray[np.float64]
-
-    @property
-    def count(self) -> int:
-        return self.radius.shape[0]
+from gcs_ptpf.core.topology import Graph, TopologyError
 
 
 @dataclass(frozen=True)
@@ -144,8 +109,8 @@ VEHICLE_FADE = 0.8
 def command_kernel(
     P: NDArray, Q: NDArray, q1: NDArray, q2: NDArray, delta: NDArray, gamma: NDArray,
     rho1: NDArray, rho2: NDArray, K1: NDArray, K2: NDArray, v_max: float, feedforward: bool,
-    a_max: float, avoid_form: int, K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray,
-    radius: NDArray, a_printed: float, terms: NDArray, u_av: NDArray, ids: NDArray,
+    a_max: float, avoid_form: int, K3: NDArray, ac: NDArray, ob: ObstacleArrays,
+    a_printed: float, terms: NDArray, u_av: NDArray, ids: NDArray,
     grp: NDArray, Pn: NDArray, Qn: NDArray, idn: NDArray, grpn: NDArray, vc: NDArray,
     delta_all: NDArray, Pa: NDArray, Qa: NDArray,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
@@ -164,20 +129,21 @@ def command_kernel(
     ids idn, groups grpn; a row may be among them, it is skipped by id; ``delta_all`` every
     vehicle's formation offset, by id) when ``vc[0]`` is on
     (:func:`~gcs_ptpf.core.separation.vehicle_repulsion_kernel`); ``u_av`` is the whole
-    avoidance term, obstacles plus vehicles."""
+    avoidance term, obstacles plus vehicles. ``ob``: the obstacles at this instant, every kind
+    in one struct of arrays (:class:`~gcs_ptpf.core.obstacles.ObstacleArrays`)."""
     control_kernel(P, Q, q1, q2, delta, gamma, rho1, rho2, K1, K2, v_max, feedforward, terms)
     u = terms[6].copy()
-    n, m = P.shape[0], P_ob.shape[0]
+    n, m = P.shape[0], ob.position.shape[0]
     active = np.zeros((n, m), dtype=np.bool_)
     u_av[:] = 0.0
     if m > 0 and avoid_form == AVOID_BOUNDED:
-        ua, active = repulsion_kernel(Pa, Qa, P_ob, Q_ob, radius, K3, ac)
+        ua, active = repulsion_kernel(Pa, Qa, ob, K3, ac)
         u_av[:] = ua
         u = u + ua
     elif m > 0 and avoid_form == AVOID_PRINTED:
         xi2 = np.minimum(np.maximum(terms[4], -0.999999), 0.999999)
         mu2 = 2.0 / (rho2 * (1.0 - xi2 * xi2))
-        ua, active = printed_avoidance_kernel(Pa, Qa, P_ob, Q_ob, radius, K3, ac, terms[5], mu2,
+        ua, active = printed_avoidance_kernel(Pa, Qa, ob, K3, ac, terms[5], mu2,
                                               a_printed)
         u_av[:] = ua
         u = u + ua
@@ -201,7 +167,7 @@ def law_kernel(
     fc: NDArray, hf: float,
     P: NDArray, Q: NDArray, delta: NDArray, gamma: NDArray, rho1: NDArray, rho2: NDArray,
     K1: NDArray, K2: NDArray, v_max: float, feedforward: bool, a_max: float, avoid_form: int,
-    K3: NDArray, ac: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray, a_printed: float,
+    K3: NDArray, ac: NDArray, ob: ObstacleArrays, a_printed: float,
     terms: NDArray, u_av: NDArray, ids: NDArray, grp: NDArray, vc: NDArray, Pa: NDArray,
     Qa: NDArray,
 ) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
@@ -212,7 +178,7 @@ def law_kernel(
         nb = neighbour_sums(F, idx, w)
         filter_substeps(F, nb, D, b, ref, Fb, fc, hf)
     return command_kernel(P, Q, F[0], F[1], delta, gamma, rho1, rho2, K1, K2, v_max,
-                          feedforward, a_max, avoid_form, K3, ac, P_ob, Q_ob, radius, a_printed,
+                          feedforward, a_max, avoid_form, K3, ac, ob, a_printed,
                           terms, u_av, ids, grp, Pa, Qa, ids, grp, vc, delta, Pa, Qa)
 
 
@@ -220,10 +186,7 @@ class LawArrays:
     """The constant arrays of a :class:`LawConfig`, laid out once for the kernels."""
 
     def __init__(self, cfg: LawConfig) -> None:
-        g = cfg.graph
-        self.idx, self.w = g.neighbour_table()
-        self.b = g.pinning.reshape(-1, 1).astype(float)
-        self.D = g.in_degree.reshape(-1, 1) + self.b
+        self.set_graph(cfg.graph)
         self.Fb = np.ascontiguousarray(np.stack(cfg.reference.bounds))
         self.fc = filter_constants(cfg.filter)
         c = cfg.controller
@@ -255,6 +218,19 @@ class LawArrays:
         self.vc_all = self.vc.copy()  # rows = every vehicle: batch blocks, when the groups are
         self.vc_all[10] = float(group_block(self.groups))
 
+    def set_graph(self, g: Graph) -> None:
+        """Lay out the graph's arrays: in-neighbour table, pinning ``b`` and ``D = sum_j a_ij +
+        b_i``. A lost vehicle (no edges, no pin in the graph) gets ``b = D = 1`` here: its row of
+        (12)-(14') follows P_d alone, finite (``D = 0`` would make the estimator's 0/0), heard by
+        no one, and the same in every driver (the simulator's compiled loop included)."""
+        self.idx, self.w = g.neighbour_table()
+        self.b = g.pinning.reshape(-1, 1).astype(float)
+        self.lost = np.array(sorted(g.lost), dtype=np.int64)
+        self.b[self.lost] = 1.0
+        self.D = g.in_degree.reshape(-1, 1) + self.b
+        #: (N, 1) 1.0 for the vehicles in the graph, 0.0 for the lost (their command is zeroed)
+        self.active = g.active.astype(float).reshape(-1, 1)
+
     def vc_for(self, n: int, all_rows: bool = False) -> NDArray[np.float64]:
         """The vehicle constants for a kernel :func:`choose`-n for ``n`` vehicles (``all_rows``:
         the rows are every vehicle, as in :meth:`FormationLaw.step`)."""
@@ -283,7 +259,7 @@ class FormationLaw:
         self.arrays = LawArrays(config)
         self.state: FilterState | None = None
         self.t_filter = 0.0
-        self._no_obstacles = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        self._no_obstacles = NO_OBSTACLES.arrays()
         self._no_ref = np.zeros((0, 2, 3))
         self._rho_at: tuple[float, NDArray, NDArray] | None = None
         n = config.count
@@ -334,14 +310,14 @@ class FormationLaw:
             ref, hf = self._no_ref, 0.0
         rho1 = cfg.position_envelope.rho(t)
         rho2 = cfg.velocity_envelope.rho(t)
-        obs = (obstacles.position, obstacles.velocity, obstacles.radius) if obstacles else self._no_obstacles
+        obs = obstacles.arrays() if obstacles else self._no_obstacles
         out = self.step_arrays(t, ref, hf, np.ascontiguousarray(P, dtype=float),
-                               np.ascontiguousarray(Q, dtype=float), rho1, rho2, *obs)
+                               np.ascontiguousarray(Q, dtype=float), rho1, rho2, obs)
         return out
 
     def step_arrays(
         self, t: float, ref: NDArray, hf: float, P: NDArray, Q: NDArray, rho1: NDArray,
-        rho2: NDArray, P_ob: NDArray, Q_ob: NDArray, radius: NDArray,
+        rho2: NDArray, ob: ObstacleArrays,
     ) -> LawOutput:
         """:meth:`step` with its time-dependent inputs precomputed (the simulator's fast path)."""
         assert self.state is not None
@@ -353,8 +329,10 @@ class FormationLaw:
         u, norm, sat, nonf, active = choose(law_kernel, n)(
             F, a.idx, a.w, a.D, a.b, ref, a.Fb, a.fc, hf, P, Q, a.delta, a.gamma, rho1, rho2,
             a.K1, a.K2, a.v_max, a.feedforward, a.a_max, a.avoid_form, a.K3, a.ac,
-            P_ob, Q_ob, radius, a.a_printed, terms, u_av, a.ids, a.groups, a.vc_for(n, True), P, Q,
+            ob, a.a_printed, terms, u_av, a.ids, a.groups, a.vc_for(n, True), P, Q,
         )
+        if a.lost.size:  # a lost vehicle is commanded nothing (replace_graph)
+            u[a.lost] = 0.0
         if ref.shape[0]:
             self.t_filter = t
         self._roll(t)
@@ -383,6 +361,27 @@ class FormationLaw:
         choose(filter_substeps, F.shape[1])(F, nb, a.D, a.b, ref, a.Fb, a.fc, dt / n)
         self.t_filter = t
 
+    def replace_graph(self, graph: Graph | GraphRepair, validate: bool = True) -> None:
+        """Put ``graph`` (or a :class:`~gcs_ptpf.core.repair.GraphRepair`'s graph) in force from
+        the next filter advance on, keeping every filter state (docs/graph-repair.md).
+
+        Only the neighbour table, the in-degrees ``D`` and the pinning ``b`` of (12)-(14')
+        change; the states q1, q2, F1, F2 are integrator states, so they stay continuous: the
+        new graph changes their rates, not their values (no re-initialisation, no jump). The
+        graph's lost vehicles are inactive (:attr:`LawArrays.active`): no one hears them any
+        more, their command is zero, and their filter row runs on as a lone pinned agent (in
+        the arrays only, :meth:`LawArrays.set_graph`) so that it stays finite. ``validate=False``
+        takes a graph that breaks Assumption 1 (a test's negative control: an orphan with no
+        in-neighbour and no pin has ``D = 0`` and its filter turns NaN).
+        """
+        g = graph.graph if isinstance(graph, GraphRepair) else graph
+        if g.count != self.config.count:
+            raise TopologyError(f"replacement graph has {g.count} vehicles, the law {self.config.count}")
+        if validate:
+            g.validate()
+        self.config = replace(self.config, graph=g)
+        self.arrays.set_graph(g)
+
     def command_rows(
         self, t: float, rows: NDArray[np.int64], P: NDArray[np.float64], Q: NDArray[np.float64],
         obstacles: Obstacles | None = None, measured: tuple[NDArray, NDArray] | None = None,
@@ -401,7 +400,7 @@ class FormationLaw:
         if self._rho_at is None or self._rho_at[0] != t:  # once per tick, not per group
             self._rho_at = (t, cfg.position_envelope.rho(t), cfg.velocity_envelope.rho(t))
         rho1, rho2 = self._rho_at[1], self._rho_at[2]
-        obs = (obstacles.position, obstacles.velocity, obstacles.radius) if obstacles else self._no_obstacles
+        obs = obstacles.arrays() if obstacles else self._no_obstacles
         terms = np.empty((7, k, 3))
         u_av = np.empty((k, 3))
         q1 = F[0][rows]
@@ -419,9 +418,11 @@ class FormationLaw:
         u, norm, sat, nonf, active = choose(command_kernel, nk)(
             Pr, Qr, q1, q2,
             a.delta[rows], a.gamma[rows], rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward, a.a_max,
-            a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av, a.ids[rows], a.groups[rows],
+            a.avoid_form, a.K3, a.ac, obs, a.a_printed, terms, u_av, a.ids[rows], a.groups[rows],
             self.prev_P, self.prev_Q, a.ids, a.groups, a.vc_for(nk), a.delta, Pm, Qm,
         )
+        if a.lost.size:
+            u[np.isin(rows, a.lost)] = 0.0  # a lost vehicle is commanded nothing
         return LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
 
 
@@ -434,6 +435,7 @@ class AgentLaw:
         g = config.graph
         self.weights = g.in_weights(index)
         self.pinning = float(g.pinning[index])
+        self.lost = index in g.lost
         self.arrays = LawArrays(config)
         self.delta = self.arrays.delta[index : index + 1].copy()
         self.gamma = self.arrays.gamma[index : index + 1].copy()
@@ -443,6 +445,21 @@ class AgentLaw:
     @property
     def in_neighbours(self) -> list[int]:
         return sorted(self.weights)
+
+    def replace_graph(self, graph: Graph | GraphRepair, validate: bool = True) -> None:
+        """This agent's row of :meth:`FormationLaw.replace_graph`: new in-neighbour weights and
+        pinning from the next step on, own filter state kept (no jump). If this agent is among
+        the graph's lost vehicles its command is zero and its filter runs on as a lone pinned
+        agent, as its row of :class:`FormationLaw` does."""
+        g = graph.graph if isinstance(graph, GraphRepair) else graph
+        if g.count != self.config.count:
+            raise TopologyError(f"replacement graph has {g.count} vehicles, the law {self.config.count}")
+        if validate:
+            g.validate()
+        self.config = replace(self.config, graph=g)
+        self.weights = g.in_weights(self.index)
+        self.pinning = float(g.pinning[self.index])
+        self.lost = self.index in g.lost
 
     def start(self, t0: float = 0.0) -> FilterMessage:
         st = FilterState.initial(1, self.config.reference, t0, self.config.filter_initial)
@@ -470,17 +487,14 @@ class AgentLaw:
         assert self.message is not None
         if t > self.t_filter:
             self.message = advance_agent(
-                self.message, self.weights, self.pinning, messages, self.config.reference,
-                self.t_filter, t - self.t_filter, self.config.filter,
+                self.message, self.weights, 1.0 if self.lost else self.pinning, messages,
+                self.config.reference, self.t_filter, t - self.t_filter, self.config.filter,
             )
             self.t_filter = t
         cfg, a, m = self.config, self.arrays, self.message
         rho1 = cfg.position_envelope.rho(t)
         rho2 = cfg.velocity_envelope.rho(t)
-        if obstacles is not None:
-            obs = (obstacles.position, obstacles.velocity, obstacles.radius)
-        else:
-            obs = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        obs = (obstacles if obstacles is not None else NO_OBSTACLES).arrays()
         terms = np.empty((7, 1, 3))
         u_av = np.empty((1, 3))
         q1 = m.data[0:1].copy()
@@ -492,10 +506,12 @@ class AgentLaw:
         u, norm, sat, nonf, active = choose(command_kernel, 1)(
             np.asarray(P, dtype=float).reshape(1, 3), np.asarray(Q, dtype=float).reshape(1, 3),
             q1, q2, self.delta, self.gamma, rho1, rho2, a.K1, a.K2, a.v_max, a.feedforward,
-            a.a_max, a.avoid_form, a.K3, a.ac, *obs, a.a_printed, terms, u_av,
+            a.a_max, a.avoid_form, a.K3, a.ac, obs, a.a_printed, terms, u_av,
             a.ids[self.index : self.index + 1], a.groups[self.index : self.index + 1], Pn, Qn, idn,
             a.groups[idn], a.vc_for(1), a.delta, np.asarray(P, dtype=float).reshape(1, 3),
             np.asarray(Q, dtype=float).reshape(1, 3),
         )
+        if self.lost:
+            u[:] = 0.0
         out = LawOutput(t, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, active, nonf, sat, norm)
         return out, m

@@ -91,7 +91,7 @@ class PathReference(Reference):
     waypoints: NDArray[np.float64]
     speed: float
     accel: float
-    turn_radius: float
+    turn_radius: float = 0.0  # m; the mission default ([reference], docs/missions.md)
     start_speed: float = 0.0
     start_time: float = 0.0
     _segments: list[_Segment] = field(init=False, repr=False)

@@ -35,12 +35,23 @@ class Graph:
     senders: NDArray[np.int64]
     weights: NDArray[np.float64]
     pinning: NDArray[np.float64]  # (N,), b_i
+    #: 0-based vehicles taken out of the graph (lost in flight, :mod:`gcs_ptpf.core.repair`):
+    #: they keep their index (N is unchanged) but have no edges and no pinning, and Assumption 1
+    #: is asked of the others only
+    lost: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         r, s, w, b = self.receivers, self.senders, self.weights, self.pinning
         n = b.shape[0]
         if b.ndim != 1:
             raise TopologyError(f"pinning must be a vector, got shape {b.shape}")
+        if any(not 0 <= v < n for v in self.lost) or len(set(self.lost)) != len(self.lost):
+            raise TopologyError(f"lost vehicles must be distinct indices in 0..{n - 1}")
+        if self.lost:
+            gone = np.zeros(n, dtype=bool)
+            gone[list(self.lost)] = True
+            if (r.size and np.any(gone[r] | gone[s])) or np.any(b[gone] > 0):
+                raise TopologyError("a lost vehicle cannot keep edges or pinning")
         if not (r.shape == s.shape == w.shape) or r.ndim != 1:
             raise TopologyError("receivers, senders and weights must be equal-length vectors")
         if r.size and (r.min() < 0 or r.max() >= n or s.min() < 0 or s.max() >= n):
@@ -122,6 +133,7 @@ class Graph:
             (self.senders[None, :] + off).ravel(),
             np.tile(self.weights, copies),
             np.tile(self.pinning, copies),
+            tuple(int(v) + c * n for c in range(copies) for v in self.lost),
         )
 
     # --- derived quantities ------------------------------------------------------------
@@ -175,10 +187,19 @@ class Graph:
         wt[r, slot] = w
         return idx, wt
 
+    @property
+    def active(self) -> NDArray[np.bool_]:
+        """(N,) True for the vehicles in the graph, False for the :attr:`lost` ones."""
+        m = np.ones(self.count, dtype=bool)
+        m[list(self.lost)] = False
+        return m
+
     def unreachable(self) -> list[int]:
-        """1-based vehicles with no directed path from a pinned vehicle (Assumption 1)."""
+        """1-based vehicles with no directed path from a pinned vehicle (Assumption 1); the
+        :attr:`lost` vehicles are not counted (they are out of the graph)."""
         n = self.count
         seen = self.pinning > 0
+        seen[list(self.lost)] = True
         order = np.argsort(self.senders, kind="stable")
         snd, rec = self.senders[order], self.receivers[order]
         starts = np.searchsorted(snd, np.arange(n + 1))
@@ -192,7 +213,7 @@ class Graph:
         return [int(i) + 1 for i in np.flatnonzero(~seen)]
 
     def validate(self) -> None:
-        """Raise :class:`TopologyError` unless Assumption 1 holds.
+        """Raise :class:`TopologyError` unless Assumption 1 holds (for the vehicles not lost).
 
         Assumption 1 asks for a directed spanning tree and at least one pinned agent; for the
         pinned (leader-follower) filters what matters is that every agent is reachable from a
@@ -219,11 +240,14 @@ class Graph:
         """
         self.validate()
         H = self.laplacian + np.diag(self.pinning)
-        theta = np.linalg.solve(H, np.ones(self.count))
+        if self.lost:  # the vehicles in the graph only (a lost one's row and column are empty)
+            keep = np.flatnonzero(self.active)
+            H = H[np.ix_(keep, keep)]
+        theta = np.linalg.solve(H, np.ones(H.shape[0]))
         P = np.diag(1.0 / theta)
         Q = P @ H + H.T @ P
         eig = np.linalg.eigvalsh(0.5 * (Q + Q.T))
-        zeta = np.linalg.solve(H.T, np.ones(self.count))
+        zeta = np.linalg.solve(H.T, np.ones(H.shape[0]))
         Pq = np.diag(zeta / theta)
         Qq = Pq @ H + H.T @ Pq
         eig_q = np.linalg.eigvalsh(0.5 * (Qq + Qq.T))
@@ -259,3 +283,13 @@ def neighbour_sum(idx: NDArray[np.int64], w: NDArray[np.float64], x: ArrayLike) 
     if idx.shape[1] == 1:
         return w[:, 0:1] * xs[idx[:, 0]]
     return np.einsum("nk,nkd->nd", w, xs[idx])
+
+
+def __getattr__(name: str) -> object:
+    """``GraphRepair`` and ``repair_graph`` live in :mod:`gcs_ptpf.core.repair` (imported lazily:
+    that module imports this one)."""
+    if name in ("GraphRepair", "repair_graph"):
+        from gcs_ptpf.core import repair
+
+        return getattr(repair, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -300,6 +300,8 @@ def check_mission(
             {"room": room}))
 
     findings.append(formation_spacing(mission))
+    if law.avoidance is not None:
+        findings.extend(cylinder_room(mission))
 
     # 5. Closed-loop simulation as flown.
     sim = None
@@ -379,6 +381,43 @@ def formation_spacing(mission: Mission) -> Finding:
         f"closest slots: vehicles {nums[min(i, j)]} and {nums[max(i, j)]}, {g:.2f} m apart "
         f"against vehicles.separation = {sep:g} m ({held})",
         {"min_slot_distance": g, "separation": sep, "guaranteed_after_settling": worst >= sep})
+
+
+def cylinder_room(mission: Mission, samples: int = 2000) -> list[Finding]:
+    """Per static cylinder (pole, tree, mast): where the slots' reference paths ``P_d(t) + delta_i``
+    pass within its radius at a height below its top (+ R: the kernels' rounded cap,
+    docs/obstacles.md), a vehicle must leave its slot by ``R - s`` (``s``: the path's
+    horizontal distance from the axis) to go round it; passes when that is less than the
+    horizontal position envelope ``min(rho1_x, rho1_y)`` at that time (Theorem 2 then lets the
+    vehicle dodge without violating it). One finding per cylinder a path crosses."""
+    obs = mission.obstacles
+    cyl = np.flatnonzero(obs.cylinders)
+    if cyl.size == 0:
+        return []
+    law = mission.law
+    ts = np.linspace(0.0, mission.duration, samples)
+    slots = law.reference.position(ts)[:, None, :] + law.delta[None]  # (T, N, 3)
+    rho_xy = law.position_envelope.rho(ts)[:, :2].min(axis=1)  # (T,)
+    nums = [s.number for s in mission.vehicles.specs]
+    out = []
+    assert obs.height is not None
+    for b in cyl:
+        c, R, h = obs.position0[b], float(obs.radius[b]), float(obs.height[b])
+        s_xy = np.hypot(slots[..., 0] - c[0], slots[..., 1] - c[1])
+        level = (slots[..., 2] >= c[2] - R) & (slots[..., 2] <= c[2] + h + R)
+        need = np.where(level, R - s_xy, -np.inf)  # (T, N)
+        if not np.any(need > 0):
+            continue
+        k, i = np.unravel_index(int(np.argmax(need - rho_xy[:, None])), need.shape)
+        margin = float(rho_xy[k] - need[k, i])
+        out.append(Finding(
+            f"room round cylinder {b + 1}", margin > 0,
+            f"vehicle {nums[i]}'s slot passes {s_xy[k, i]:.2f} m from the axis of cylinder "
+            f"{b + 1} (R = {R:g} m, h = {h:g} m) at t = {ts[k]:.1f} s: it must leave its slot by "
+            f"{need[k, i]:.2f} m against the horizontal envelope rho1 = {rho_xy[k]:.2f} m",
+            {"needed": float(need[k, i]), "rho1": float(rho_xy[k]), "t": float(ts[k]),
+             "vehicle": nums[i]}))
+    return out
 
 
 def predicted_separation(mission: Mission, m: dict[str, Any]) -> Finding:

@@ -341,7 +341,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicles", metavar="N", type=int, required=True,
                         help="vehicles flying abreast (pass spacing N x W)")
     parser.add_argument("--height", metavar="H", type=float, default=3.0,
-                        help="spray height (m, default 3)")
+                        help="spray height (m, default %(default)g)")
     parser.add_argument("--speed", metavar="V", type=float, default=None,
                         help="pass speed (m/s, default: the template's)")
     parser.add_argument("--headland", metavar="M", type=float, default=None,
@@ -350,7 +350,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pass bearing, degrees clockwise from north (default: along the "
                              "field's longest edge)")
     parser.add_argument("--overlap", metavar="O", type=float, default=0.0,
-                        help="planned overlap of neighbouring swaths (m, default 0): vehicles "
+                        help="planned overlap of neighbouring swaths (m, default %(default)g): vehicles "
                              "and passes W - O apart, a margin for tracking errors")
     parser.add_argument("--template", metavar="MISSION", type=Path, default=TEMPLATE,
                         help="mission whose other sections are copied (default field_lawnmower.toml)")

@@ -11,11 +11,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from gcs_ptpf.autopilots import names as autopilot_names
 from gcs_ptpf.cli_types import positive_float
 from gcs_ptpf.errors import StartupError
 from gcs_ptpf.live.runner import LiveRunner, RunOptions, RunResult, write_sidecar
 from gcs_ptpf.live.status import StatusView
-from gcs_ptpf.mavlink.endpoints import check_endpoint, endpoint_problem
+from gcs_ptpf.mavlink.endpoints import check_endpoint, endpoint_problem, repeated_on_a_link
 from gcs_ptpf.mavlink.link import VehicleLink
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.tlog.writer import TlogWriter
@@ -27,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, help="output folder (default out/run-<mission>-<time>)")
     parser.add_argument("--endpoint", action="append", default=[], metavar="N=CONN",
                         help="override vehicle N's pymavlink connection string (repeatable)")
-    parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default=None,
+    parser.add_argument("--autopilot", choices=("auto", *autopilot_names()), default=None,
                         help="override the autopilot of every vehicle (default: detect)")
     parser.add_argument("--speedup", type=positive_float, default=1.0,
                         help="the vehicles' clock runs this much faster than real time (SITL)")
@@ -106,10 +107,8 @@ def resolve_endpoints(mission: Mission, endpoints: dict[int, str]) -> list[str]:
     opens; raises :class:`ValueError` naming the flag or field."""
     conns = []
     for i, spec in enumerate(mission.vehicles.specs):
-        if not 1 <= spec.sysid <= 255:
-            raise ValueError(f"vehicle {spec.number}: system id {spec.sysid} is outside MAVLink's "
-                             f"1..255 (vehicles.sysid_base + index): a live flight needs distinct "
-                             f"8-bit system ids; use [[vehicle]] sysid or fly at most 255 vehicles")
+        if not 1 <= spec.sysid <= 255:  # the parser never gives one (ids cycle 1..255), an API might
+            raise ValueError(f"vehicle {spec.number}: system id {spec.sysid} is outside MAVLink's 1..255")
         if spec.number in endpoints:
             ep, where = endpoints[spec.number], f"--endpoint {spec.number}="
         else:
@@ -117,6 +116,11 @@ def resolve_endpoints(mission: Mission, endpoints: dict[int, str]) -> list[str]:
             where = f"{mission.source}: vehicle {spec.number} endpoint"
         check_endpoint(ep, where)
         conns.append(ep)
+    # system ids need only be unique per link (docs/missions.md, "More than 255 vehicles")
+    for ep, sysid, idx in repeated_on_a_link(mission.vehicles.sysids, conns):
+        numbers = ", ".join(str(mission.vehicles.specs[i].number) for i in idx)
+        raise ValueError(f"vehicles {numbers} share endpoint {ep!r} and system id {sysid}: "
+                         "ids must be unique per link")
     return conns
 
 
@@ -247,6 +251,10 @@ def compare_response(mission: Mission, tlog: Path) -> list[str]:
     modes the autopilot's own feedback adds to the feed-forward), so other modes are skipped.
     """
     if mission.flight.setpoint != "accel" or mission.vehicles.response is None:
+        return []
+    if len(set(mission.vehicles.sysids)) != mission.vehicles.count:
+        # past 255 vehicles ids repeat across links, and the .tlog records no link
+        print("response identification skipped: system ids repeat across links")
         return []
     try:
         from gcs_ptpf.identify import identify_response

@@ -41,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true",
                         help="fly even if the design check says 'not flyable' (recorded as an event)")
     add_vehicle_arguments(parser)
+    parser.add_argument("--distributed", action="store_true",
+                        help="fly it with one `gcs-ptpf agent` process per vehicle over zenoh "
+                             "(gcs-ptpf swarm --mock; docs/distributed.md)")
     parser.add_argument("--in-process", action="store_true",
                         help="run the mock swarm in a thread of this process instead of a child")
 
@@ -100,6 +103,14 @@ def demo_mission(args: argparse.Namespace) -> Mission:
 
 def run(args: argparse.Namespace) -> int:
     enable_progress()
+    if getattr(args, "distributed", False):
+        from gcs_ptpf.agent.swarm import run_swarm, summarise
+
+        speedup = 1.0 if args.realtime else args.speedup
+        res = run_swarm(Path(args.mission), args.out, mock=True, speedup=speedup,
+                        duration=args.duration, figures=not args.no_figures,
+                        status="none" if args.status == "none" else "line")
+        return summarise(res, args.out)
     mission = demo_mission(args)
     speedup = 1.0 if args.realtime else args.speedup
     events = preflight(mission, args.force)

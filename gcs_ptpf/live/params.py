@@ -1,7 +1,8 @@
 """Vehicle parameters as part of the mission: read, set where they differ, restore at the end.
 
 A mission's design depends on the vehicle's own limits (ArduCopter's PSC_JERK_XY, ANGLE_MAX,
-GUID_TIMEOUT; PX4's MPC_* gains, COM_OF_LOSS_T). ``[vehicles.params]`` names them per autopilot::
+GUID_TIMEOUT; PX4's MPC_* gains, COM_OF_LOSS_T). ``[vehicles.params]`` names them per autopilot,
+under the registered autopilot's name (:attr:`gcs_ptpf.autopilots.Autopilot.name`)::
 
     [vehicles.params.px4]
     COM_OF_LOSS_T = 0.5
@@ -12,6 +13,10 @@ Before anything is armed every vehicle's values are read (PARAM_REQUEST_READ), t
 are set (PARAM_SET) and confirmed by the PARAM_VALUE echo, and the old values are kept; a
 vehicle that does not accept one (no answer, or a different value echoed) refuses the start,
 naming it. After the flight the old values are put back the same way.
+
+What differs per autopilot is the autopilot's (:mod:`gcs_ptpf.autopilots`): which section
+applies, the offboard-loss parameters the start checks (``Autopilot.stall_params``), and how an
+integer travels in PARAM_VALUE's float (``Autopilot.params_bytewise``, in the link).
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from gcs_ptpf.autopilots import lookup_name
 from gcs_ptpf.errors import StartupError
 from gcs_ptpf.mavlink.link import VehicleLink
 
@@ -51,6 +57,12 @@ class ParamSession:
         return [{"vehicle": c.vehicle, "name": c.name, "old": c.old, "new": c.new} for c in self.changes]
 
 
+def wanted_for(link: VehicleLink, wanted: dict[str, dict[str, float]]) -> dict[str, float]:
+    """The mission's ``[vehicles.params.<name>]`` for the link's autopilot ({} if none applies)."""
+    ap = lookup_name(link.autopilot)
+    return dict(wanted.get(ap.name, {})) if ap is not None else {}
+
+
 def _same(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-6)
 
@@ -77,7 +89,7 @@ def _round(links: list[VehicleLink], want: list[dict[str, float]], send: Callabl
 def apply_params(links: list[VehicleLink], wanted: dict[str, dict[str, float]],
                  pump: Callable[[float], None], stopped: Callable[[], bool]) -> ParamSession:
     """Read, then set where different, the mission's parameters on every vehicle (module doc)."""
-    per = [dict(wanted.get(lk.autopilot or "", {})) for lk in links]
+    per = [wanted_for(lk, wanted) for lk in links]
     session = ParamSession()
     if not any(per):
         return session

@@ -42,9 +42,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs_ptpf.autopilots import HandshakeFailedError, by_name, for_heartbeat, lookup_name
+from gcs_ptpf.autopilots import autopilot_name as autopilot_name
+from gcs_ptpf.autopilots import registered as registered_autopilots
 from gcs_ptpf.core.controller import ControlTerms
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.law import FormationLaw, LawOutput, Obstacles
+from gcs_ptpf.core.repair import graph_record, repair_graph
+from gcs_ptpf.core.topology import TopologyError
 from gcs_ptpf.errors import StartupError
 from gcs_ptpf.frames import Geodetic, VehicleFrames, enu_from_geodetic
 from gcs_ptpf.live.clock import VehicleClock, WallClock
@@ -69,8 +74,6 @@ SWEEP = 0.05
 PHASE_TARGET = 0.5
 #: at most this many periods of grid shift per tick (mission time within 2 % of the clock's rate)
 PHASE_STEP = 0.02
-#: the offboard-loss timeout first (checked against flight.max_stall), then what is recorded
-STALL_PARAMS = {"px4": ("COM_OF_LOSS_T", "COM_OBL_RC_ACT"), "ardupilot": ("GUID_TIMEOUT",)}
 #: wall s to get the PARAM_VALUE answers
 PARAM_TIMEOUT = 5.0
 #: wall s between two "vehicle N: waiting for ..." lines while the vehicles get ready
@@ -145,7 +148,7 @@ class LiveRunner:
         self.stop_reason: str | None = None
         self._stop = self.opt.stop_event or threading.Event()
         self._sel = selectors.DefaultSelector()
-        self._watched: list[tuple[Any, int]] = [(None, -1)] * len(links)  # (socket object, fd)
+        self._watched: list[tuple[Any, int]] = [(None, -1)] * len(links)  # (generation, fd)
         for i, link in enumerate(links):
             self._watch(i, link)
         self._last_sweep = -math.inf
@@ -177,6 +180,8 @@ class LiveRunner:
         self._active = np.ones(len(links), dtype=bool)  # mirrors health[i].active, for masks
         self.frames: VehicleFrames | None = None
         self.law: FormationLaw | None = None
+        #: the graph in force from each time on (metrics.json "graph"; docs/graph-repair.md)
+        self.graph_history: list[dict[str, Any]] = [graph_record(0.0, mission.law.graph)]
         self._last_hb = -math.inf
         self._gc_frozen = False
         self._phase = 0.0  # mission s: the tick grid's offset, locked to the telemetry
@@ -208,21 +213,20 @@ class LiveRunner:
         log.info("%s %s", kind, {k: v for k, v in e.items() if k not in ("t_wall", "kind")})
 
     def _watch(self, i: int, link: VehicleLink) -> None:
-        """(Re-)register link ``i``'s descriptor. pymavlink replaces the socket object of a TCP
-        link that reconnects (or of a tcpin link that accepts) without updating its ``fd``, and
-        the new socket often reuses the old number: compare the socket object itself."""
-        port = getattr(link.conn, "port", None)
+        """(Re-)register link ``i``'s descriptor. A TCP link that reconnects (or a tcpin link
+        that accepts) gets a new socket that often reuses the old number: compare the
+        transport's generation too (VehicleLink.descriptor)."""
         try:
-            fd = port.fileno() if port is not None and hasattr(port, "fileno") else link.fileno()
+            port, fd = link.descriptor()
         except (OSError, ValueError):
-            fd = -1
+            port, fd = None, -1
         old_port, old_fd = self._watched[i]
-        if port is old_port and fd == old_fd:
+        if port == old_port and fd == old_fd:
             return
         if old_fd >= 0:
             with contextlib.suppress(KeyError, ValueError, OSError):
                 self._sel.unregister(old_fd)
-        self._watched[i] = (port, -1)  # the object itself, not its id (ids are reused)
+        self._watched[i] = (port, -1)
         if fd >= 0:
             try:
                 self._sel.register(fd, selectors.EVENT_READ, link)
@@ -238,7 +242,10 @@ class LiveRunner:
         all N links on every call costs N empty recvfrom calls each time, which at N = 50 was
         most of the loop's time."""
         for key, _ in self._sel.select(max(timeout, 0.0)):
-            key.data.poll()
+            # one read per wake-up: the selector is level-triggered, so a link with more queued
+            # comes back at the next select; draining until EAGAIN cost a failed recvfrom (~3 us,
+            # 20 % of a sample's decode) per vehicle and tick (benchmarks/bench_link.py --wake)
+            key.data.poll(1)
         now = time.monotonic()
         if now - self._last_sweep >= SWEEP:
             self._last_sweep = now
@@ -289,14 +296,13 @@ class LiveRunner:
             raise StartupError(f"no heartbeat after {self.mission.flight.heartbeat_timeout:g} s from {names}")
         for link in self.links:
             ap = link.autopilot
-            if ap not in ("px4", "ardupilot"):
-                # never a PX4 handshake by default: the vehicle says it is something else
-                hb = link.heartbeat
-                what = autopilot_name(hb.autopilot) if hb is not None else str(ap)
-                raise StartupError(
-                    f"vehicle {link.index + 1} (system {link.sysid} on {link.endpoint}): its heartbeat "
-                    f"says autopilot {what}; this bridge flies PX4 (12) and ArduPilot (3) only (set "
-                    "[[vehicle]] autopilot or --autopilot if the heartbeat is wrong)")
+            if lookup_name(ap) is None:
+                # never a PX4 handshake by default: the vehicle says it is something else (a
+                # typed UnknownAutopilotError, one line naming the vehicle and what is flown)
+                who = f"vehicle {link.index + 1} (system {link.sysid} on {link.endpoint})"
+                if link.heartbeat is not None:
+                    for_heartbeat(link.heartbeat.autopilot, who)
+                by_name(str(ap), who)
             mode = link.heartbeat.mode if link.heartbeat else ""
             if len(self.links) <= PROGRESS_PER_VEHICLE:
                 progress.info("vehicle %d: connected, %s, mode %s", link.index + 1, ap, mode or "?")
@@ -315,7 +321,8 @@ class LiveRunner:
         max_stall = self.mission.flight.max_stall
         if not math.isfinite(max_stall):
             return
-        wanted = [STALL_PARAMS.get(link.autopilot or "", ()) for link in self.links]
+        # the offboard-loss timeout first (checked against flight.max_stall), then what is recorded
+        wanted = [ap.stall_params if (ap := lookup_name(link.autopilot)) else () for link in self.links]
         progress.info("reading each vehicle's offboard-loss timeout (%s) ...",
                       ", ".join(sorted({n[0] for n in wanted if n})) or "none")
         deadline = time.monotonic() + PARAM_TIMEOUT
@@ -480,8 +487,9 @@ class LiveRunner:
         now = time.monotonic()
         for s in self.sessions:
             s.begin_start(now)
-        progress.info("handshake (PX4: stream setpoints, arm, OFFBOARD; ArduPilot: GUIDED, arm, "
-                      "take-off), at most %g s ...", self.opt.startup_timeout)
+        progress.info("handshake (%s), at most %g s ...",
+                      "; ".join(f"{a.label}: {a.start_summary}" for a in registered_autopilots()),
+                      self.opt.startup_timeout)
         deadline = now + self.opt.startup_timeout
         next_tick = time.monotonic()
         last_progress = now
@@ -500,9 +508,9 @@ class LiveRunner:
                 if s.streams:
                     s.link.send_accel_setpoint(0, (0.0, 0.0, 0.0))
                 s.advance(time.monotonic(), mission_now)
-            failed = [s.error for s in self.sessions if s.failed]
+            failed = [s.error for s in self.sessions if s.error is not None]
             if failed:
-                raise StartupError("; ".join(str(f) for f in failed))
+                raise HandshakeFailedError(failed)  # typed (result, origin) per vehicle, one line
             if all(s.ready for s in self.sessions):
                 break
             if time.monotonic() > deadline:
@@ -519,8 +527,7 @@ class LiveRunner:
     def fly(self) -> tuple[MetricsAccumulator, MetricsAccumulator | None, TrajectoryRecorder,
                            TrajectoryRecorder | None, int, int]:
         m = self.mission
-        law = FormationLaw(m.law)
-        law.start(0.0)
+        law = self.make_law()
         self.law = law
         n = len(self.links)
         obstacles = m.obstacles
@@ -529,7 +536,7 @@ class LiveRunner:
         rec = TrajectoryRecorder(n, obstacles.count, 1024)
         rec_truth = TrajectoryRecorder(n, obstacles.count, 1024) if acc_truth is not None else None
         duration = self.opt.duration or m.duration
-        t0 = self.clock.now()
+        t0 = self.mission_start()
         self._mark_start(t0)
         k = 0
         ticks = missed = 0
@@ -593,6 +600,20 @@ class LiveRunner:
             k += 1
         judge.flush()
         return acc, acc_truth, rec, rec_truth, ticks, missed
+
+    # --- the two hooks a distributed agent (gcs_ptpf.agent.runner) replaces -------------
+
+    def make_law(self) -> FormationLaw:
+        """The law stepper the mission flies: ``advance(t)``, ``command_rows(...)`` and
+        ``state`` as :class:`FormationLaw` has them (the central law, started at 0)."""
+        law = FormationLaw(self.mission.law)
+        law.start(0.0)
+        return law
+
+    def mission_start(self) -> float:
+        """The clock value at which mission time 0 is: now (a distributed agent waits for the
+        swarm's agreed start instead)."""
+        return self.clock.now()
 
     def _fresh(self, seen: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Per vehicle: active and a sample newer than the previous tick's."""
@@ -784,8 +805,7 @@ class LiveRunner:
         r = np.array(rad)
         if obs is None:
             return Obstacles(np.array(pos), np.array(vel), r)
-        return Obstacles(np.vstack([obs.position, pos]), np.vstack([obs.velocity, vel]),
-                         np.concatenate([obs.radius, r]))
+        return obs.with_spheres(pos, vel, r)  # keeps the mission's cylinders cylinders
 
     def _supervise(self, t: float, rows: NDArray[np.int64], P: NDArray, age: NDArray,
                    nonfinite: NDArray, timeout: float, lo: NDArray, hi: NDArray) -> None:
@@ -817,6 +837,25 @@ class LiveRunner:
             hl.position = [round(float(x), 3) if math.isfinite(x) else None for x in position]
         hl.last_sample_t = round(t - age, 3) if math.isfinite(age) else None
         self._active[i] = False
+        self._repair_graph(t)
+
+    def _repair_graph(self, t: float) -> None:
+        """Take every vehicle out of the loop so far out of the graph too, in this tick: the
+        filters advance over the next interval on the repaired graph (Assumption 1 for the
+        others, :func:`~gcs_ptpf.core.repair.repair_graph`), their states kept (no jump)."""
+        lost = [i for i, hl in enumerate(self.health) if not hl.active]
+        if len(lost) == len(self.health):
+            return  # nothing left to fly: the loop ends this tick ("all vehicles out")
+        try:
+            rep = repair_graph(self.mission.law.graph, lost)
+        except TopologyError as exc:  # the mission's graph was valid: cannot happen, but say so
+            self.event("graph_repair_failed", t=round(t, 3), reason=str(exc))
+            return
+        replace_graph = getattr(self.law, "replace_graph", None)
+        if replace_graph is not None:
+            replace_graph(rep)
+        self.event("graph_repair", t=round(t, 3), **rep.event())
+        self.graph_history.append(graph_record(t, rep.graph))
 
     def _send(self, t: float, rows: NDArray[np.int64], setp: NDArray) -> None:
         """One setpoint to each still-active vehicle of ``rows``: ``setp`` (3, k, 3) = position,
@@ -887,7 +926,8 @@ class LiveRunner:
                               "stopped" if s.phase == "stopped" else "STOP FAILED",
                               hb.mode if hb else "?", f" ({s.error})" if s.error else "")
             self.event("stopped" if s.phase == "stopped" else "stop_failed", s.link.index + 1,
-                       mode=hb.mode if hb else "?", error=s.error)
+                       mode=hb.mode if hb else "?", error=None if s.error is None else str(s.error),
+                       **({"result": s.error.result.name} if s.error is not None else {}))
 
     # --- the whole run -------------------------------------------------------------------
 
@@ -968,6 +1008,7 @@ class LiveRunner:
             "links": [link.counters.as_dict() for link in self.links],
             "tick_ms": _percentiles(self.tick_times), "core_ms": _percentiles(self.core_times),
             "latency_ms": _percentiles(self.latencies),
+            "graph": self.graph_history,
         }
         metrics.update(extra, judged_from="telemetry")
         verdict = {"vehicles_completed": f"{done} of {n} vehicles completed",
@@ -1038,14 +1079,7 @@ class _Judge:
             self.acc_truth.update(*args_truth, active=mask)
 
 
-def autopilot_name(value: int) -> str:
-    """MAV_AUTOPILOT value as "MAV_AUTOPILOT_GENERIC (0)" (the number alone if unknown)."""
-    try:
-        from pymavlink.dialects.v20 import common
-
-        return f"{common.enums['MAV_AUTOPILOT'][int(value)].name} ({int(value)})"
-    except (KeyError, ValueError, TypeError):
-        return str(value)
+# autopilot_name (MAV_AUTOPILOT value as "MAV_AUTOPILOT_GENERIC (0)"): gcs_ptpf.autopilots, re-exported
 
 
 #: ADSB_VEHICLE flags (MAVLink common.xml ADSB_FLAGS)

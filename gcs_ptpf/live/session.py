@@ -4,7 +4,9 @@ Each :class:`VehicleSession` advances one step per control tick and never blocks
 keeps streaming setpoints to every PX4 vehicle while others arm, switch mode or take off, and a
 mixed swarm (PX4 and ArduPilot) starts together. Every command is acknowledged or retried:
 ``TEMPORARILY_REJECTED`` and timeouts are retried, ``DENIED``/``UNSUPPORTED``/``FAILED`` end the
-session with a message naming the vehicle, the command and the result.
+session with a typed :class:`~gcs_ptpf.autopilots.HandshakeError` (result, origin) whose one
+line names the vehicle, the command and the result. The steps and modes are the vehicle's
+:class:`~gcs_ptpf.autopilots.Autopilot`'s; this module only runs them.
 """
 
 from __future__ import annotations
@@ -12,14 +14,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from gcs_ptpf.autopilots import Autopilot, HandshakeError, HandshakeResult, ModeRequest, by_name
 from gcs_ptpf.mavlink.autopilot import (
     MAV_CMD_COMPONENT_ARM_DISARM,
     MAV_CMD_DO_SET_MODE,
     MAV_CMD_NAV_TAKEOFF,
     MAV_RESULT_NAMES,
-    ArduCopter,
-    ModeRequest,
-    Px4,
 )
 from gcs_ptpf.mavlink.link import VehicleLink
 
@@ -38,25 +38,29 @@ class CommandStep:
     sent_at: float = -math.inf
     attempts: int = 0
     done: bool = False
-    error: str | None = None
+    error: HandshakeError | None = None
 
     def advance(self, link: VehicleLink, now: float) -> None:
         ack = link.acks.get(self.command)
         if ack is not None and ack.time >= self.sent_at:
             link.acks.pop(self.command, None)
-            if ack.result == 0:
+            result = HandshakeResult.from_mav_result(ack.result)
+            if result is None:  # ACCEPTED
                 self.done = True
                 return
-            if ack.result in (2, 3, 4, 6):  # DENIED, UNSUPPORTED, FAILED, CANCELLED
-                self.error = (f"{self.name} refused: {MAV_RESULT_NAMES.get(ack.result, ack.result)}")
+            if result.final:  # DENIED, UNSUPPORTED, FAILED, CANCELLED
+                self.error = HandshakeError(
+                    result, self.name, f"{self.name} refused: {MAV_RESULT_NAMES.get(ack.result, ack.result)}")
                 return
-            if ack.result == 5:  # IN_PROGRESS: wait for the final ACK
+            if result is HandshakeResult.IN_PROGRESS:  # wait for the final ACK
                 self.sent_at = now
                 return
         if now - self.sent_at >= ACK_TIMEOUT:
             if self.attempts >= RETRIES:
                 what = "no COMMAND_ACK" if ack is None else MAV_RESULT_NAMES.get(ack.result, ack.result)
-                self.error = f"{self.name} failed after {self.attempts} attempts ({what})"
+                last = None if ack is None else HandshakeResult.from_mav_result(ack.result)
+                self.error = HandshakeError(last or HandshakeResult.NO_ACK, self.name,
+                                            f"{self.name} failed after {self.attempts} attempts ({what})")
                 return
             self.attempts += 1
             self.sent_at = now
@@ -71,9 +75,9 @@ class VehicleSession:
     takeoff_height: float
     stream_before_mode: float
     autopilot_takeoff: bool = False
-    hold: str = "position"  # flight.hold: ArduPilot's stop modes (autopilot.ArduCopter.stop_modes)
+    hold: str = "position"  # flight.hold: the autopilot's hold modes (Autopilot.hold_modes)
     phase: str = "wait"
-    error: str | None = None
+    error: HandshakeError | None = None
     _queue: list[str] = field(default_factory=list)
     _cmd: CommandStep | None = None
     _t_phase: float = 0.0
@@ -82,8 +86,9 @@ class VehicleSession:
     _stop_modes: list[ModeRequest] = field(default_factory=list)
 
     @property
-    def profile(self) -> type[Px4] | type[ArduCopter]:
-        return ArduCopter if self.link.autopilot == "ardupilot" else Px4
+    def profile(self) -> Autopilot:
+        """The vehicle's autopilot (the link's override, else its heartbeat's; see connect)."""
+        return by_name(self.link.autopilot or "", f"vehicle {self.link.index + 1} (system {self.link.sysid})")
 
     @property
     def ready(self) -> bool:
@@ -96,24 +101,14 @@ class VehicleSession:
     @property
     def streams(self) -> bool:
         """Should the loop stream setpoints to this vehicle now (PX4 needs it before OFFBOARD)?"""
-        return self.profile.needs_stream_before_mode and self.phase in ("stream", "arm", "mode",
-                                                                        "confirm", "ready")
+        return self.profile.streams_in(self.phase)
 
     def begin_start(self, now: float) -> None:
-        p = self.profile
-        if p is ArduCopter:
-            self._queue = ["mode", "confirm", "arm", "takeoff", "climb"]
-        elif self.autopilot_takeoff:
-            self._queue = ["arm", "takeoff", "climb", "stream", "mode", "confirm"]
-        else:
-            self._queue = ["stream", "arm", "mode", "confirm"]
+        self._queue = list(self.profile.start_steps(self.autopilot_takeoff))
         self._next(now)
 
     def begin_stop(self, now: float, land: bool) -> None:
-        p = self.profile
-        modes = list(p.stop_modes(self.hold))
-        if land:
-            modes.append(p.LAND)
+        modes = list(self.profile.stop_modes(self.hold, land))
         self._stop_modes = modes
         # ... each acknowledged, and the last one shown by a heartbeat: "stopped" means the
         # vehicle says it flies that mode, not only that it accepted the command.
@@ -133,8 +128,8 @@ class VehicleSession:
     def _mode(self) -> ModeRequest:
         return self.profile.control_mode()
 
-    def _fail(self, reason: str) -> None:
-        self.error = f"vehicle {self.link.index + 1} (system {self.link.sysid}): {reason}"
+    def _fail(self, error: HandshakeError) -> None:
+        self.error = error.for_vehicle(self.link.index + 1, self.link.sysid)
         self.phase = "failed"
 
     def advance(self, now: float, mission_now: float) -> None:
@@ -156,10 +151,10 @@ class VehicleSession:
             armed = 128.0 if hb is not None and hb.armed else 0.0
             self._command(now, f"mode {m.name}", MAV_CMD_DO_SET_MODE, (m.params[0] + armed, *m.params[1:]))
         elif ph == "confirm":
-            if hb is not None and self.profile.active(hb.custom_mode, self._mode()):
+            if hb is not None and self.profile.is_active(hb.custom_mode, self._mode()):
                 self._next(now)
             elif now - self._t_phase > MODE_CONFIRM_TIMEOUT:
-                self._fail(f"heartbeat does not show {self._mode().name} (mode is {hb.mode if hb else '?'})")
+                self._fail(_not_shown(self._mode(), hb.mode if hb else "?", "confirm"))
         elif ph == "takeoff":
             self._command(now, "takeoff", MAV_CMD_NAV_TAKEOFF,
                           (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, self.takeoff_height))
@@ -168,13 +163,14 @@ class VehicleSession:
             if loc is not None and -loc.position[2] >= 0.9 * self.takeoff_height:
                 self._next(now)
             elif now - self._t_phase > 60.0:
-                self._fail(f"did not reach {self.takeoff_height} m after take-off")
+                self._fail(HandshakeError(HandshakeResult.CLIMB_TIMEOUT, "climb",
+                                          f"did not reach {self.takeoff_height} m after take-off"))
         elif ph == "stop:confirm":
             last = self._stop_modes[-1]
-            if hb is not None and self.profile.active(hb.custom_mode, last):
+            if hb is not None and self.profile.is_active(hb.custom_mode, last):
                 self._next(now)
             elif now - self._t_phase > MODE_CONFIRM_TIMEOUT:
-                self._fail(f"heartbeat does not show {last.name} (mode is {hb.mode if hb else '?'})")
+                self._fail(_not_shown(last, hb.mode if hb else "?", "stop:confirm"))
         elif ph.startswith("stop:"):
             m = self._stop_modes[int(ph.split(":")[1])]
             self._command(now, f"mode {m.name}", MAV_CMD_DO_SET_MODE, m.params)
@@ -187,3 +183,8 @@ class VehicleSession:
             self._next(now)
         elif self._cmd.error:
             self._fail(self._cmd.error)
+
+
+def _not_shown(mode: ModeRequest, shown: str, origin: str) -> HandshakeError:
+    return HandshakeError(HandshakeResult.MODE_NOT_CONFIRMED, f"{origin} {mode.name}",
+                          f"heartbeat does not show {mode.name} (mode is {shown})")

@@ -1,103 +1,45 @@
-"""What differs between PX4 and ArduPilot Copter for this bridge, in one place.
+"""MAVLink command and message ids the live loop sends, from pymavlink's dialect.
 
-PX4 (offboard): stream setpoints for > 1 s, arm, ``MAV_CMD_DO_SET_MODE(1, 6, 0)`` (OFFBOARD);
-Hold is ``(1, 4, 3)`` (AUTO.LOITER), Land ``(1, 4, 6)``. Heartbeat ``custom_mode`` packs the main
-mode in bits 16-23 and the AUTO sub mode in bits 24-31.
-
-ArduPilot Copter (guided): ``MAV_CMD_DO_SET_MODE(1, 4)`` (GUIDED), arm, ``MAV_CMD_NAV_TAKEOFF``
-(param7 = altitude): acceleration targets are ignored while landed; then accel setpoints. Stop with
-BRAKE (17), which holds position and altitude (then LOITER (5) only with flight.hold = "loiter":
-LOITER follows the pilot's throttle and descends without RC); land with LAND (9). Heartbeat
-``custom_mode`` is the mode number.
-
-Sources: ../shared/design/mavlink-facts.md (PX4 mavlink_receiver.cpp / commander, ArduPilot
-GCS_MAVLink_Copter.cpp / mode_guided.cpp, MAVLink common.xml).
+What differs between autopilots (modes, handshake, hold, land, failsafe parameters) lives in
+:mod:`gcs_ptpf.autopilots`, one module per autopilot behind one interface; the names below
+(``ModeRequest``, ``Px4``, ``ArduCopter``, ``profile``) are kept for code that imported them here.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+# (importing this module runs gcs_ptpf.mavlink first: MAVLink 2 is selected before pymavlink loads)
+from pymavlink.dialects.v20 import ardupilotmega as _dialect
 
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
+from gcs_ptpf.autopilots import ArduCopter, Autopilot, ModeRequest, Px4, by_name
+from gcs_ptpf.autopilots.base import CUSTOM_MODE_ENABLED
 
-MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED",
-                    4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+MAV_CMD_NAV_LAND: int = _dialect.MAV_CMD_NAV_LAND  # 21
+MAV_CMD_NAV_TAKEOFF: int = _dialect.MAV_CMD_NAV_TAKEOFF  # 22
+MAV_CMD_DO_SET_MODE: int = _dialect.MAV_CMD_DO_SET_MODE  # 176
+MAV_CMD_COMPONENT_ARM_DISARM: int = _dialect.MAV_CMD_COMPONENT_ARM_DISARM  # 400
+MAV_CMD_SET_MESSAGE_INTERVAL: int = _dialect.MAV_CMD_SET_MESSAGE_INTERVAL  # 511
+MAV_CMD_REQUEST_MESSAGE: int = _dialect.MAV_CMD_REQUEST_MESSAGE  # 512
 
-MSG_LOCAL_POSITION_NED = 32
-MSG_GPS_GLOBAL_ORIGIN = 49
-MSG_HOME_POSITION = 242
-MSG_ADSB_VEHICLE = 246
+#: MAV_RESULT number -> name without its prefix ("ACCEPTED", "DENIED" ...). pymavlink 2.4.50's
+#: ardupilotmega lacks CANCELLED (6, common.xml): filled in where the dialect has no entry.
+MAV_RESULT_NAMES: dict[int, str] = {6: "CANCELLED"} | {
+    k: e.name.removeprefix("MAV_RESULT_") for k, e in _dialect.enums["MAV_RESULT"].items()
+    if not e.name.endswith("_ENUM_END")}
 
-CUSTOM_MODE_ENABLED = 1.0
-
-
-@dataclass(frozen=True)
-class ModeRequest:
-    """A mode to ask for: DO_SET_MODE params and how to recognise it in a heartbeat."""
-
-    name: str
-    params: tuple[float, ...]
-    custom_mode: int  # the heartbeat's custom_mode once it is active
+MSG_LOCAL_POSITION_NED: int = _dialect.MAVLINK_MSG_ID_LOCAL_POSITION_NED  # 32
+MSG_GPS_GLOBAL_ORIGIN: int = _dialect.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN  # 49
+MSG_HOME_POSITION: int = _dialect.MAVLINK_MSG_ID_HOME_POSITION  # 242
+MSG_ADSB_VEHICLE: int = _dialect.MAVLINK_MSG_ID_ADSB_VEHICLE  # 246
 
 
-class Px4:
-    name = "px4"
-    OFFBOARD = ModeRequest("OFFBOARD", (CUSTOM_MODE_ENABLED, 6.0, 0.0), 6 << 16)
-    HOLD = ModeRequest("HOLD", (CUSTOM_MODE_ENABLED, 4.0, 3.0), (4 << 16) | (3 << 24))
-    LAND = ModeRequest("LAND", (CUSTOM_MODE_ENABLED, 4.0, 6.0), (4 << 16) | (6 << 24))
-    TAKEOFF = ModeRequest("TAKEOFF", (CUSTOM_MODE_ENABLED, 4.0, 2.0), (4 << 16) | (2 << 24))
-    needs_stream_before_mode = True
-    needs_takeoff = False
-
-    @staticmethod
-    def active(custom_mode: int, mode: ModeRequest) -> bool:
-        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-        want_main, want_sub = (mode.custom_mode >> 16) & 0xFF, (mode.custom_mode >> 24) & 0xFF
-        return main == want_main and (want_main != 4 or sub == want_sub)
-
-    @classmethod
-    def control_mode(cls) -> ModeRequest:
-        return cls.OFFBOARD
-
-    @classmethod
-    def stop_modes(cls, hold: str = "position") -> tuple[ModeRequest, ...]:
-        return (cls.HOLD,)  # AUTO.LOITER holds position and altitude without RC
+def profile(name: str) -> Autopilot:
+    """The registered autopilot called ``name``; a one-line ValueError names the choices."""
+    return by_name(name)
 
 
-class ArduCopter:
-    name = "ardupilot"
-    GUIDED = ModeRequest("GUIDED", (CUSTOM_MODE_ENABLED, 4.0), 4)
-    LOITER = ModeRequest("LOITER", (CUSTOM_MODE_ENABLED, 5.0), 5)
-    BRAKE = ModeRequest("BRAKE", (CUSTOM_MODE_ENABLED, 17.0), 17)
-    LAND = ModeRequest("LAND", (CUSTOM_MODE_ENABLED, 9.0), 9)
-    needs_stream_before_mode = False
-    needs_takeoff = True
-
-    @staticmethod
-    def active(custom_mode: int, mode: ModeRequest) -> bool:
-        return custom_mode == mode.custom_mode
-
-    @classmethod
-    def control_mode(cls) -> ModeRequest:
-        return cls.GUIDED
-
-    @classmethod
-    def stop_modes(cls, hold: str = "position") -> tuple[ModeRequest, ...]:
-        # BRAKE stops at once and holds position *and altitude* for as long as it stays in
-        # BRAKE (entered from a ground station it has no timeout). LOITER takes its climb rate
-        # from the pilot's throttle: without RC (or with the stick low) it descends and lands
-        # (measured: 2.75 m in 2.8 s), so only when asked (flight.hold = "loiter").
-        return (cls.BRAKE, cls.LOITER) if hold == "loiter" else (cls.BRAKE,)
-
-
-def profile(name: str) -> type[Px4] | type[ArduCopter]:
-    if name == "px4":
-        return Px4
-    if name == "ardupilot":
-        return ArduCopter
-    raise ValueError(f"unsupported autopilot {name!r}: this bridge flies PX4 and ArduPilot Copter")
+__all__ = [
+    "CUSTOM_MODE_ENABLED", "MAV_CMD_COMPONENT_ARM_DISARM", "MAV_CMD_DO_SET_MODE", "MAV_CMD_NAV_LAND",
+    "MAV_CMD_NAV_TAKEOFF", "MAV_CMD_REQUEST_MESSAGE", "MAV_CMD_SET_MESSAGE_INTERVAL",
+    "MAV_RESULT_NAMES", "MSG_ADSB_VEHICLE", "MSG_GPS_GLOBAL_ORIGIN", "MSG_HOME_POSITION",
+    "MSG_LOCAL_POSITION_NED", "ArduCopter", "ModeRequest", "Px4", "profile",
+]

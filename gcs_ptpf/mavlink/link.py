@@ -1,7 +1,9 @@
 """One vehicle's MAVLink link: connection, parsing, latest state, counters, commands.
 
-A :class:`VehicleLink` owns a pymavlink connection (any pymavlink connection string: ``udpin:``,
-``udpout:``, ``tcp:``, a serial device ``/dev/ttyUSB0,57600``) for exactly one vehicle. It reads
+A :class:`VehicleLink` owns a transport (:mod:`gcs_ptpf.mavlink.transport`: ``udpin:``,
+``udpout:``, ``tcp:``, a serial device ``/dev/ttyUSB0,57600``) and the two codecs on it (the fast
+one, :mod:`~gcs_ptpf.mavlink.wire`, and pymavlink through
+:mod:`~gcs_ptpf.mavlink.transport_pymavlink`) for exactly one vehicle. It reads
 without blocking, keeps the latest state the control loop needs (heartbeat, LOCAL_POSITION_NED
 with the vehicle's time_boot_ms, GPS_GLOBAL_ORIGIN, command ACKs), counts what it drops
 (packets from other systems, corrupt packets, sequence gaps), and hands every raw packet it
@@ -13,17 +15,18 @@ from __future__ import annotations
 import contextlib
 import math
 import struct
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from pymavlink import mavutil
-
 import gcs_ptpf.mavlink  # noqa: F401  (selects MAVLink 2 before mavutil loads)
+from gcs_ptpf.autopilots import lookup, lookup_name
 from gcs_ptpf.frames import Geodetic
-from gcs_ptpf.mavlink.modes import MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, is_armed, mode_name
+from gcs_ptpf.mavlink.header import HEADER_V1, HEADER_V2, IFLAG_SIGNED, MAGIC_V1, MAGIC_V2
+from gcs_ptpf.mavlink.modes import is_armed, mode_name
+from gcs_ptpf.mavlink.transport import Transport, open_transport
+from gcs_ptpf.mavlink.transport_pymavlink import DIALECT, PymavlinkCodec
 from gcs_ptpf.mavlink.wire import (
     LOCAL_POSITION_NED,
     Frame,
@@ -47,16 +50,13 @@ MAV_FRAME_LOCAL_NED = 1
 PYMAVLINK_TYPES = ("HEARTBEAT", "COMMAND_ACK", "GPS_GLOBAL_ORIGIN", "HOME_POSITION", "STATUSTEXT",
                    "ADSB_VEHICLE", "PARAM_VALUE")
 DECODED_BY_PYMAVLINK = frozenset(msgid(name) for name in PYMAVLINK_TYPES)
-_HEADER_LEN_V1 = 6  # pymavlink's parser state at rest expects a MAVLink 1 header + 2
-#: s between reconnection attempts of a TCP link whose peer closed it
-RECONNECT_INTERVAL = 1.0
 
 
 def _frame_msgid(raw: bytes) -> int:
     """The message id in a MAVLink frame's header (-1 if too short to say)."""
-    if len(raw) >= 10 and raw[0] == 0xFD:
+    if len(raw) >= HEADER_V2 and raw[0] == MAGIC_V2:
         return raw[7] | raw[8] << 8 | raw[9] << 16
-    if len(raw) >= 6 and raw[0] == 0xFE:
+    if len(raw) >= HEADER_V1 and raw[0] == MAGIC_V1:
         return raw[5]
     return -1
 
@@ -65,16 +65,11 @@ def _frame_msgid(raw: bytes) -> int:
 _PARAM_INT_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}
 
 
-def _refuse_unsigned(_mav: Any, _msgid: int) -> bool:
-    """With a signing key nothing unsigned is taken (pymavlink counts it in reject_count)."""
-    return False
-
-
 def _header_ids(raw: bytes) -> tuple[int, int, int] | None:
     """(system id, component id, sequence) from a MAVLink frame's header (None if too short)."""
-    if len(raw) >= 10 and raw[0] == 0xFD:
+    if len(raw) >= HEADER_V2 and raw[0] == MAGIC_V2:
         return raw[5], raw[6], raw[4]
-    if len(raw) >= 6 and raw[0] == 0xFE:
+    if len(raw) >= HEADER_V1 and raw[0] == MAGIC_V1:
         return raw[3], raw[4], raw[2]
     return None
 
@@ -144,7 +139,8 @@ class VehicleLink:
     recorder: Recorder | None = None
     clock: Callable[[], float] = time.monotonic
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (32 bytes)
-    conn: Any = field(init=False, repr=False)
+    transport: Transport = field(init=False, repr=False)
+    codec: PymavlinkCodec = field(init=False, repr=False)
     heartbeat: Heartbeat | None = field(init=False, default=None)
     local: LocalState | None = field(init=False, default=None)
     origin: Geodetic | None = field(init=False, default=None)
@@ -155,8 +151,8 @@ class VehicleLink:
     _last_seq: int | None = field(init=False, default=None)
     _rate_t0: float = field(init=False, default=0.0)
     _rate_n0: int = field(init=False, default=0)
-    _reconnect_at: float = field(init=False, default=-math.inf)
     _mavlink2: bool = field(init=False, default=False)
+    _source: tuple[int, int] = field(init=False, default=(255, GCS_COMPONENT))
     _pinned: tuple[str, int] | None = field(init=False, default=None)
     _pinned_seen: float = field(init=False, default=-math.inf)  # last frame of ours from it
     _quarantine: bool = field(init=False, default=False)  # handling a datagram from elsewhere
@@ -177,23 +173,13 @@ class VehicleLink:
 
     def __post_init__(self) -> None:
         try:
-            self.conn = mavutil.mavlink_connection(
-                self.endpoint, source_system=self.gcs_sysid, source_component=GCS_COMPONENT,
-                dialect="ardupilotmega", autoreconnect=True,
-            )
-        except Exception as exc:  # pymavlink raises bare socket/serial errors
+            self.transport = open_transport(self.endpoint, self.clock)
+        except (OSError, ValueError) as exc:
             raise ConnectionError(f"vehicle {self.index + 1}: cannot open {self.endpoint!r}: {exc}") from exc
-        self.conn.mav.robust_parsing = True
-        dialect = sys.modules[type(self.conn.mav).__module__]
-        self._mavlink2 = getattr(dialect, "WIRE_PROTOCOL_VERSION", "") == "2.0"
+        self.codec = PymavlinkCodec(self.transport, self.gcs_sysid, GCS_COMPONENT)
+        self._mavlink2 = self.codec.mavlink2
+        self._source = self.codec.source  # (our system, component): fixed for the link's life
         self._rate_t0 = self.clock()
-        if isinstance(self.conn, mavutil.mavtcp):
-            # pymavlink reconnects a TCP link inside recv/write and sleeps reconnect_delay (1 s)
-            # between its retries (6): one dead vehicle stalled every read of it, and with it the
-            # whole loop, for 6 s (measured: 414 of 564 ticks lost, the others unattended). One
-            # immediate attempt, at most every RECONNECT_INTERVAL (see poll).
-            self.conn.retries = 0
-            self.conn.reconnect_delay = 0.0
         if self.signing_key is not None:
             if len(self.signing_key) != 32 or not self._mavlink2:
                 self.close()
@@ -201,51 +187,37 @@ class VehicleLink:
             # Everything sent is signed (pymavlink: the fast wire path is not used, see
             # send_accel_setpoint); every unsigned, badly signed or replayed frame is refused
             # and counted (_parse). One link id per vehicle link.
-            self.conn.setup_signing(self.signing_key, sign_outgoing=True,
-                                    allow_unsigned_callback=_refuse_unsigned,
-                                    link_id=(self.index % 255) + 1)
+            self.codec.setup_signing(self.signing_key, link_id=(self.index % 255) + 1)
 
     # --- I/O -----------------------------------------------------------------------------
 
     def fileno(self) -> int:
-        """The descriptor to wait on (select/poll)."""
-        fd = getattr(self.conn, "fd", None)
-        if fd is None:
-            port = getattr(self.conn, "port", None)
-            fd = port.fileno() if port is not None else -1
-        return int(fd)
+        """The descriptor to wait on (select/poll), -1 while there is none (TCP reconnecting)."""
+        return self.transport.fileno()
+
+    def descriptor(self) -> tuple[int, int]:
+        """(generation, descriptor): the generation changes whenever the transport replaced its
+        socket (a TCP reconnect reuses the old number), so a selector knows to re-register."""
+        return self.transport.generation, self.transport.fileno()
 
     def poll(self, max_packets: int = 256) -> int:
         """Read and handle everything available now, without blocking; returns messages handled."""
-        if getattr(self.conn, "port", True) is None:  # a TCP link whose peer went away
-            now = self.clock()
-            if now - self._reconnect_at < RECONNECT_INTERVAL:
-                return 0
-            self._reconnect_at = now
         handled = 0
-        server = bool(getattr(self.conn, "udp_server", False))
-        datagram = isinstance(self.conn, mavutil.mavudp)
+        datagram = self.transport.datagram
         for _ in range(max_packets):
-            addr = None
             try:
-                if server:
-                    # Read the socket ourselves to know who sent each datagram (see _pin).
-                    data, addr = self.conn.port.recvfrom(65535)
-                else:
-                    data = self.conn.recv(65535)
-            except (BlockingIOError, InterruptedError):
-                break
+                got = self.transport.read()
             except OSError:
-                break  # e.g. ICMP port unreachable on a udpout link: nothing to read
-            if not data:
+                break  # e.g. a TCP peer that refuses the reconnection: tried again later
+            if got is None:
                 break
+            data, addr = got
             if addr is not None and self._pinned is not None and addr != self._pinned:
                 handled += self._from_elsewhere(data, addr)
                 continue
-            if datagram and not self._verifies_signatures():
+            if datagram and not self.codec.verifies_signatures:
                 # whole frames: framed here (the hot ones), pymavlink for the rest
                 n, ours = self._handle_datagram(data)
-                self._drop_partial()
             else:  # a byte stream (TCP, serial): pymavlink reassembles frames across reads
                 n, ours = self._parse(data)
                 if datagram:
@@ -301,64 +273,57 @@ class VehicleLink:
     def _parse(self, data: bytes) -> tuple[int, bool]:
         """pymavlink parses ``data``; (messages handled, any from our vehicle)."""
         try:
-            msgs = self.conn.mav.parse_buffer(data)
+            msgs = self.codec.parse(data)
         except Exception:  # a parser error must never stop the loop
             self.counters.bad += 1
             return 0, False
         ours = False
         n = 0
-        for msg in msgs or ():
+        for msg in msgs:
             n += 1
             ours = self._handle(msg) or ours
         return n, ours
-
-    def _verifies_signatures(self) -> bool:
-        """A signing key is set: pymavlink must see every frame (it refuses unsigned ones)."""
-        return getattr(getattr(self.conn.mav, "signing", None), "secret_key", None) is not None
 
     def _drop_partial(self) -> None:
         """A frame cut short at the end of a datagram is garbage, never the start of the next
         datagram (UDP carries whole frames): pymavlink would splice the two, and a truncated
         packet would swallow the good one after it. Count it bad and forget it."""
-        mav = self.conn.mav
-        if mav.buf_len():
+        if self.codec.pending():
             self.counters.bad += 1
-            mav.buf = bytearray()
-            mav.buf_index = 0
-            mav.expected_length = _HEADER_LEN_V1 + 2
-            mav.have_prefix_error = False
+            self.codec.reset()
 
     def _handle_datagram(self, data: bytes) -> tuple[int, bool]:
         """The hot frames (telemetry the loop reads or ignores) checked and decoded in
-        :mod:`~gcs_ptpf.mavlink.wire`; the others, and anything malformed, by pymavlink."""
+        :mod:`~gcs_ptpf.mavlink.wire`; the others, and anything malformed, by pymavlink (and
+        what it was left holding of a cut frame dropped, see _drop_partial)."""
         n = 0
         ours = False
+        parsed = False
         for f in split_datagram(data):
             if isinstance(f, bytes):
                 k, o = self._parse(f)
+                parsed = True
             elif f.msgid in DECODED_BY_PYMAVLINK:
                 k, o = self._parse(f.raw)
+                parsed = True
             else:
                 k, o = 1, self._handle_frame(f)
             n += k
             ours = ours or o
+        if parsed:  # whole frames parse to nothing left over: only pymavlink's input can
+            self._drop_partial()
         return n, ours
 
     def _pin(self, addr: tuple[str, int]) -> None:
         """Send only to the address our vehicle speaks from.
 
-        pymavlink's ``udpin`` link adds every sender to its client list and writes to all of
-        them: a foreign system talking to our port would receive every setpoint and command.
-        The link answers the address that last delivered a message from the expected system.
+        A foreign system talking to our port must not receive our setpoints and commands (what
+        pymavlink's ``udpin`` did: it writes to every sender): the link answers the address
+        that last delivered a message from the expected system.
         """
-        clients = self.conn.clients
-        if addr == self._pinned and len(clients) == 1 and addr in clients:
-            return  # the usual case, once per datagram: no set built
-        if clients != {addr}:
-            clients.clear()
-            clients.add(addr)
-            self.conn.clients_last_alive[addr] = time.time()
-        self._pinned = addr
+        if addr != self._pinned:
+            self.transport.pin(addr)
+            self._pinned = addr
 
     def _account(self, raw: bytes, src: int, comp: int, seq: int) -> bool:
         """Record a received frame and count it; True if it is from our vehicle's system."""
@@ -412,7 +377,7 @@ class VehicleLink:
         if mtype == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")):  # refused by the signing key
                 raw = bytes(getattr(msg, "data", b"") or b"")
-                if len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01:
+                if len(raw) > 2 and raw[0] == MAGIC_V2 and raw[2] & IFLAG_SIGNED:
                     self.counters.bad_signature += 1  # a wrong key, or a replay
                 else:
                     self.counters.unsigned += 1
@@ -428,7 +393,7 @@ class VehicleLink:
                                                       msg.get_seq())
         if not self._account(raw, src, comp, seq):
             return False
-        if self.signing_key is None and len(raw) > 2 and raw[0] == 0xFD and raw[2] & 0x01:
+        if self.signing_key is None and len(raw) > 2 and raw[0] == MAGIC_V2 and raw[2] & IFLAG_SIGNED:
             self.saw_signed = True  # the vehicle signs: it will refuse our unsigned commands
         now = self.clock()
         if mtype == "LOCAL_POSITION_NED":
@@ -436,7 +401,7 @@ class VehicleLink:
         elif mtype == "HEARTBEAT":
             if msg.get_srcComponent() != 1 and (
                     self.heartbeat is not None
-                    or msg.autopilot not in (MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_ARDUPILOTMEGA)):
+                    or lookup(msg.autopilot) is None):
                 return True  # a camera, gimbal or companion: not the autopilot
             if msg.autopilot == 8:  # MAV_AUTOPILOT_INVALID: another GCS or a companion computer
                 return True
@@ -467,29 +432,23 @@ class VehicleLink:
         return True
 
     def _send(self, msg: Any) -> None:
+        """``msg`` (a dialect message) encoded, signed if signing is on, sent by pymavlink."""
         try:
-            self.conn.mav.send(msg)
+            raw = self.codec.send(msg)
         except OSError:  # a dead TCP peer or serial port: the watchdog reports the vehicle lost
             self.counters.send_errors += 1
             return
         self.counters.sent += 1
         if self.recorder is not None:
-            self.recorder(bytes(msg.get_msgbuf()))
+            self.recorder(raw)
 
     def _write(self, buf: bytes) -> None:
-        """Send a frame packed here with the link's sequence number, as ``mav.send`` does."""
-        mav = self.conn.mav
+        """Send a frame packed here with the link's sequence number, as ``codec.send`` does."""
         try:
-            if self._pinned is not None:  # a udpin link answering its one vehicle: just send
-                self.conn.port.sendto(buf, self._pinned)
-            else:
-                self.conn.write(buf)
+            self.codec.write_frame(buf)
         except OSError:
             self.counters.send_errors += 1
             return
-        mav.seq = (mav.seq + 1) % 256
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
         self.counters.sent += 1
         if self.recorder is not None:
             self.recorder(buf)
@@ -498,16 +457,18 @@ class VehicleLink:
 
     @property
     def autopilot(self) -> str | None:
-        """'px4' or 'ardupilot': the override, else what the heartbeat says (None until one)."""
+        """The registered autopilot's name ('px4', 'ardupilot', see gcs_ptpf.autopilots): the
+        override, else what the heartbeat says ("autopilot N" if unknown; None until one)."""
         if self.autopilot_override:
             return self.autopilot_override
         if self.heartbeat is None:
             return None
-        if self.heartbeat.autopilot == MAV_AUTOPILOT_PX4:
-            return "px4"
-        if self.heartbeat.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
-            return "ardupilot"
-        return f"autopilot {self.heartbeat.autopilot}"
+        ap = lookup(self.heartbeat.autopilot)
+        return ap.name if ap is not None else f"autopilot {self.heartbeat.autopilot}"
+
+    def _params_bytewise(self) -> bool:
+        ap = lookup_name(self.autopilot)
+        return ap is not None and ap.params_bytewise
 
     def heartbeat_age(self) -> float:
         return math.inf if self.heartbeat is None else self.clock() - self.heartbeat.time
@@ -516,22 +477,21 @@ class VehicleLink:
 
     def send_heartbeat(self) -> None:
         """A GCS heartbeat (MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID): PX4 and ArduPilot want one."""
-        self._send(self.conn.mav.heartbeat_encode(6, 8, 0, 0, 4))
+        self._send(DIALECT.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
 
     def send_accel_setpoint(self, time_boot_ms: int, accel_ned: tuple[float, float, float]) -> None:
         """SET_POSITION_TARGET_LOCAL_NED, acceleration only, in the vehicle's LOCAL_NED frame."""
-        mav = self.conn.mav
-        if not self._mavlink2 or mav.signing.sign_outgoing:
-            ax, ay, az = accel_ned
-            self._send(mav.set_position_target_local_ned_encode(
+        codec = self.codec
+        ax, ay, az = accel_ned
+        if not self._mavlink2 or codec.signs_outgoing:
+            self._send(DIALECT.MAVLink_set_position_target_local_ned_message(
                 time_boot_ms & 0xFFFFFFFF, self.sysid, 1, MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY,
                 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, ax, ay, az, 0.0, 0.0))
             return
         # the loop's one message per vehicle and tick: packed by ``wire``, as pymavlink would
-        ax, ay, az = accel_ned
-        self._write(pack_accel_setpoint(mav.seq, mav.srcSystem, mav.srcComponent, self.sysid,
-                                        time_boot_ms, MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY,
-                                        ax, ay, az))
+        src, comp = self._source
+        self._write(pack_accel_setpoint(codec.seq, src, comp, self.sysid, time_boot_ms,
+                                        MAV_FRAME_LOCAL_NED, MASK_ACCEL_ONLY, ax, ay, az))
 
     def send_setpoint(self, time_boot_ms: int, type_mask: int, pos_ned: tuple[float, float, float],
                       vel_ned: tuple[float, float, float], accel_ned: tuple[float, float, float]) -> None:
@@ -540,24 +500,25 @@ class VehicleLink:
         if type_mask == MASK_ACCEL_ONLY:
             self.send_accel_setpoint(time_boot_ms, accel_ned)
             return
-        mav = self.conn.mav
-        if not self._mavlink2 or mav.signing.sign_outgoing:
-            self._send(mav.set_position_target_local_ned_encode(
+        codec = self.codec
+        if not self._mavlink2 or codec.signs_outgoing:
+            self._send(DIALECT.MAVLink_set_position_target_local_ned_message(
                 time_boot_ms & 0xFFFFFFFF, self.sysid, 1, MAV_FRAME_LOCAL_NED, type_mask,
                 *pos_ned, *vel_ned, *accel_ned, 0.0, 0.0))
             return
-        self._write(pack_setpoint(mav.seq, mav.srcSystem, mav.srcComponent, self.sysid, time_boot_ms,
+        src, comp = self._source
+        self._write(pack_setpoint(codec.seq, src, comp, self.sysid, time_boot_ms,
                                   MAV_FRAME_LOCAL_NED, type_mask, pos_ned, vel_ned, accel_ned))
 
     def send_command(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
         """COMMAND_LONG to the autopilot; the ACK lands in :attr:`acks`."""
         p = (list(params) + [0.0] * 7)[:7]
         self.acks.pop(command, None)
-        self._send(self.conn.mav.command_long_encode(self.sysid, 1, command, confirmation, *p))
+        self._send(DIALECT.MAVLink_command_long_message(self.sysid, 1, command, confirmation, *p))
 
     def send_set_mode(self, custom_mode: int) -> None:
         """SET_MODE (id 11), which ArduPilot also accepts; PX4 prefers MAV_CMD_DO_SET_MODE."""
-        self._send(self.conn.mav.set_mode_encode(self.sysid, 1, custom_mode))
+        self._send(DIALECT.MAVLink_set_mode_message(self.sysid, 1, custom_mode))
 
     def request_interval(self, message_id: int, rate_hz: float) -> None:
         """MAV_CMD_SET_MESSAGE_INTERVAL (511): ``message_id`` at ``rate_hz``."""
@@ -574,13 +535,13 @@ class VehicleLink:
         ArduPilot takes the value as a float whatever its type.
         """
         v = float(value)
-        if self.autopilot == "px4" and param_type in _PARAM_INT_TYPES:
+        if self._params_bytewise() and param_type in _PARAM_INT_TYPES:
             v = struct.unpack("<f", struct.pack("<i", round(value)))[0]
-        self._send(self.conn.mav.param_set_encode(self.sysid, 1, name.encode("ascii"), v, param_type))
+        self._send(DIALECT.MAVLink_param_set_message(self.sysid, 1, name.encode("ascii"), v, param_type))
 
     def request_param(self, name: str) -> None:
         """PARAM_REQUEST_READ of ``name``; the answer lands in :attr:`params` (see :meth:`param`)."""
-        self._send(self.conn.mav.param_request_read_encode(self.sysid, 1, name.encode("ascii"), -1))
+        self._send(DIALECT.MAVLink_param_request_read_message(self.sysid, 1, name.encode("ascii"), -1))
 
     def param(self, name: str) -> float | None:
         """Parameter ``name`` as a number, once a PARAM_VALUE brought it: PX4 sends integer types
@@ -589,7 +550,7 @@ class VehicleLink:
         if got is None:
             return None
         value, kind, _t = got
-        if self.autopilot == "px4" and kind in _PARAM_INT_TYPES:
+        if self._params_bytewise() and kind in _PARAM_INT_TYPES:
             fmt = _PARAM_INT_TYPES[kind]
             raw = struct.pack("<f", value)
             return float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
@@ -597,4 +558,4 @@ class VehicleLink:
 
     def close(self) -> None:
         with contextlib.suppress(Exception):  # closed twice, a dead serial port: nothing to do
-            self.conn.close()
+            self.transport.close()

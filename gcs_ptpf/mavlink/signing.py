@@ -20,11 +20,10 @@ import time
 from pathlib import Path
 
 from gcs_ptpf.crc import crc16
-from gcs_ptpf.mavlink.wire import KNOWN, MAGIC_V2
+from gcs_ptpf.mavlink.header import CRC_BYTES, HEADER_V2, IFLAG_SIGNED, MAGIC_V2, SIGNATURE_BYTES
+from gcs_ptpf.mavlink.wire import KNOWN
 
 KEY_BYTES = 32
-IFLAG_SIGNED = 0x01
-SIGNATURE_BYTES = 13
 EPOCH_2015 = 1420070400
 _CRC = struct.Struct("<H")
 
@@ -80,7 +79,7 @@ def sign_frames(buf: bytes, key: bytes, link_id: int, timestamp: int) -> tuple[b
             out += buf[pos:]
             break
         n, iflags = buf[pos + 1], buf[pos + 2]
-        size = 10 + n + 2 + (SIGNATURE_BYTES if iflags & IFLAG_SIGNED else 0)
+        size = HEADER_V2 + n + CRC_BYTES + (SIGNATURE_BYTES if iflags & IFLAG_SIGNED else 0)
         msgid = buf[pos + 7] | buf[pos + 8] << 8 | buf[pos + 9] << 16
         known = KNOWN.get(msgid)
         if end - pos < size or iflags & IFLAG_SIGNED or known is None:

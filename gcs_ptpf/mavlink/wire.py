@@ -14,18 +14,13 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_ptpf.crc import crc16
+from gcs_ptpf.mavlink.header import HEADER_V1, HEADER_V2, MAGIC_V1, MAGIC_V2
 
-MAGIC_V1 = 0xFE
-MAGIC_V2 = 0xFD
-HEADER_V1 = 6
-HEADER_V2 = 10
-IFLAG_SIGNED = 0x01
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic len incompat compat seq sys comp msgid (24 bit)
 _CRC = struct.Struct("<H")
 
@@ -71,9 +66,9 @@ def pack_frame(ms: MessageSpec, seq: int, sysid: int, compid: int, *fields: Any)
     return body + _CRC.pack(crc16(memoryview(body)[1:], ms.crc_extra))
 
 
-@dataclass(frozen=True, slots=True)
-class Frame:
-    """One complete, CRC-checked, unsigned MAVLink frame of a known message id."""
+class Frame(NamedTuple):
+    """One complete, CRC-checked, unsigned MAVLink frame of a known message id (a NamedTuple:
+    built for every frame received, it costs a third of a frozen dataclass)."""
 
     raw: bytes  # the frame's bytes (for the .tlog, or for pymavlink to decode)
     msgid: int

@@ -17,6 +17,7 @@ import argparse
 import math
 import re
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -27,6 +28,7 @@ from gcs_ptpf.errors import UserError
 from gcs_ptpf.metrics import write_metrics
 from gcs_ptpf.mission import Mission, load_mission
 from gcs_ptpf.sim.outputs import jsonable, write_run_outputs
+from gcs_ptpf.sim.startup import StartUp, outputs_line, process_age, rate_line
 from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments
 
 #: at most this many vehicles get a row in the summary table (the worst ones)
@@ -63,10 +65,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="Monte Carlo: K random starts from the mission's spawn box; "
                              "writes montecarlo.json only")
     parser.add_argument("--seed-base", metavar="B", type=nonnegative_int, default=0,
-                        help="first seed of --seeds (default 0)")
+                        help="first seed of --seeds (default %(default)s)")
     parser.add_argument("--no-figures", action="store_true", help="do not render PNG figures")
     parser.add_argument("--quiet", action="store_true",
                         help="print nothing but a failed verdict (on stderr)")
+    parser.add_argument("--lose", metavar="VEHICLE@T", action="append", default=[],
+                        help="vehicle VEHICLE (1-based) is lost at T s: out of the formation, "
+                             "the graph repaired (docs/graph-repair.md); repeatable")
     add_vehicle_arguments(parser)
 
 
@@ -76,7 +81,19 @@ def run(args: argparse.Namespace) -> int:
 
     if args.seeds is not None and args.ablation:
         raise UserError("--ablation cannot be combined with --seeds (the batch has no record)")
+    if args.seeds is not None and args.lose:
+        raise UserError("--lose cannot be combined with --seeds (one run at a time)")
+    loading = time.perf_counter()
+    # the interpreter and the imports so far (also of the console script and the dispatcher)
+    startup = StartUp(process_age(), 0.0)
     mission = apply_vehicle_arguments(load_mission(args.mission), args)
+    startup.mission_s = time.perf_counter() - loading
+    from gcs_ptpf.sim.losses import parse_loss
+
+    try:
+        args.losses = [parse_loss(text, mission.vehicles.count) for text in args.lose]
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     out = Path(args.out) if args.out is not None else Path("out") / _safe_name(mission.name)
     avoidance = False if args.no_avoidance else None
     console = Console()
@@ -85,8 +102,8 @@ def run(args: argparse.Namespace) -> int:
         console = Console(width=max(console.width, 120))
     live = console.is_terminal and not args.quiet  # bars and spinners only for a person
     if args.seeds is not None:
-        return _run_batch(mission, args, out, avoidance, console, live)
-    return _run_single(mission, args, out, avoidance, console, live)
+        return _run_batch(mission, args, out, avoidance, console, live, startup)
+    return _run_single(mission, args, out, avoidance, console, live, startup)
 
 
 def _safe_name(name: str) -> str:
@@ -140,18 +157,26 @@ def _a_max(mission: Mission) -> float:
 
 
 def _run_single(mission: Mission, args: argparse.Namespace, out: Path, avoidance: bool | None,
-                console: Any, live: bool) -> int:
+                console: Any, live: bool, startup: StartUp | None = None) -> int:
+    startup = startup or StartUp(None, 0.0)
+    imported = time.perf_counter()
     from gcs_ptpf.sim.simulator import simulate
 
     duration = args.duration if args.duration is not None else mission.duration
     # the bars must be gone before the tables print, or rich interleaves them
     with _progress(console, live) as track:
+        began = time.perf_counter()
+        startup.imports_late_s = began - imported
         res = simulate(mission, avoidance=avoidance, duration=args.duration,
-                       progress=track(mission.name, duration))
+                       progress=track(mission.name, duration), lose=getattr(args, "losses", ()))
+        startup.account(res, time.perf_counter() - began)
         abl = None
         if args.ablation:
+            began = time.perf_counter()
             abl = simulate(mission, avoidance=avoidance, duration=args.duration, ablation=True,
                            progress=track(f"{mission.name} ρ = ρ0", duration))
+            startup.ablation_s = time.perf_counter() - began
+    writing = time.perf_counter()
     with _status(console, live, f"writing {out}"):
         field_paths = {}
         if mission.spray is not None:  # a field job: coverage from the flown tracks
@@ -165,17 +190,20 @@ def _run_single(mission: Mission, args: argparse.Namespace, out: Path, avoidance
         if abl is not None:
             paths["metrics_ablation"] = write_metrics(jsonable(abl.metrics),
                                                       out / "metrics_ablation.json")
+    outputs = time.perf_counter() - writing
     verdict = res.metrics["verdict"]
     if args.quiet:
         _verdict_to_stderr(verdict)
         return 0
-    console.print(f"simulated {res.simulated_seconds:.1f} s of {mission.name} in "
-                  f"{res.wall_seconds:.2f} s ({_factor(res.realtime_factor)} real time)")
+    console.print(startup.line(), highlight=False, soft_wrap=True)
+    console.print(rate_line(res, mission.name, mission.control_rate), highlight=False, soft_wrap=True)
     console.print(_vehicle_table(res.metrics, _a_max(mission)))
     console.print(f"violations {res.metrics['violations']} samples, collisions "
                   f"{res.metrics['collisions']} samples, peak |u| {_f(res.metrics['peak_accel'])} m/s², "
                   f"avoidance episodes {len(res.metrics.get('avoidance_intervals', []))}")
     console.print(_separation_line(res.metrics))
+    for line in _loss_lines(res.metrics):
+        console.print(line)
     if "coverage" in res.metrics:
         m = res.metrics
         console.print(f"spray: coverage {100 * m['coverage']:.2f} %, overlap {100 * m['overlap']:.2f}"
@@ -186,25 +214,34 @@ def _run_single(mission: Mission, args: argparse.Namespace, out: Path, avoidance
         console.print(_ablation_line(res.metrics, abl.metrics))
     _print_verdict(console, verdict)
     _print_paths(console, paths)
+    console.print(outputs_line(outputs, startup.ablation_s, figures=not args.no_figures),
+                  highlight=False, soft_wrap=True)
     return 0
 
 
 def _run_batch(mission: Mission, args: argparse.Namespace, out: Path, avoidance: bool | None,
-               console: Any, live: bool) -> int:
+               console: Any, live: bool, startup: StartUp | None = None) -> int:
+    startup = startup or StartUp(None, 0.0)
+    imported = time.perf_counter()
     from gcs_ptpf.sim.simulator import simulate_batch
 
     duration = args.duration if args.duration is not None else mission.duration
     with _progress(console, live) as track:
+        began = time.perf_counter()
+        startup.imports_late_s = began - imported
         res = simulate_batch(mission, args.seeds, seed_base=args.seed_base, avoidance=avoidance,
                              duration=args.duration,
                              progress=track(f"{mission.name} x {args.seeds} seeds", duration))
+        startup.account(res, time.perf_counter() - began)
     summary = jsonable(res.metrics)
     path = write_metrics(summary, out / "montecarlo.json")
     if args.quiet:
         _verdict_to_stderr(summary["verdict"])
         return 0
-    console.print(f"simulated {res.simulated_seconds:.1f} s of {mission.name} x {args.seeds} seeds "
-                  f"({args.seeds * mission.vehicles.count} vehicles) in {res.wall_seconds:.2f} s")
+    console.print(startup.line(), highlight=False, soft_wrap=True)
+    console.print(rate_line(res, f"{mission.name} x {args.seeds} seeds "
+                                 f"({args.seeds * mission.vehicles.count} vehicles)",
+                            mission.control_rate), highlight=False, soft_wrap=True)
     console.print(_distribution_table(summary))
     console.print(f"runs with violations {summary['runs_with_violations']}/{args.seeds}, "
                   f"not settled {summary['runs_not_settled']}/{args.seeds}, "
@@ -347,6 +384,20 @@ def _separation_line(m: dict[str, Any]) -> str:
             f"t = {_f(m['min_separation_t'])} s) against {m['separation']:g} m; "
             f"{m['separation_violations']} samples x pairs below it, {m['vehicle_collisions']} "
             f"below 2 radius")
+
+
+def _loss_lines(m: dict[str, Any]) -> list[str]:
+    """One line per graph repair of a ``--lose`` run (docs/graph-repair.md)."""
+    lines = []
+    for e in m.get("events", []):
+        if e["kind"] != "graph_repair":
+            continue
+        heard = [f"{a['to']} now hears {a['from']}" for a in e["edges_added"]]
+        pins = [f"{p['vehicle']} pinned" for p in e["pinned"]]
+        lost = ", ".join(map(str, e["lost"]))
+        lines.append(f"t = {e['t']:.2f} s: lost {lost}; graph repaired: "
+                     f"{'; '.join(heard + pins) or 'no change needed'}")
+    return lines
 
 
 def _ablation_line(metrics: dict[str, Any], ablation: dict[str, Any]) -> str:

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from gcs_ptpf.core.controller import saturate_kernel
 from gcs_ptpf.core.jit import kernel
 from gcs_ptpf.core.law import law_kernel
+from gcs_ptpf.core.obstacles import ObstacleArrays
 from gcs_ptpf.core.separation import separation_kernel
 from gcs_ptpf.core.setpoint import commit_kernel, law_inputs_kernel
 from gcs_ptpf.metrics import metrics_kernel, oscillation_kernel
@@ -31,10 +32,10 @@ def run_ticks(
     plant: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray],
     plant_c: NDArray,
     law: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
-               NDArray, NDArray, NDArray, NDArray],
+               NDArray, NDArray, NDArray, NDArray, NDArray],
     law_c: NDArray,
-    tables: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
-                  NDArray, NDArray, NDArray, NDArray],
+    tables: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, ObstacleArrays, NDArray,
+                  NDArray, NDArray, NDArray],
     acc: tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
                NDArray, NDArray, NDArray, NDArray, NDArray],
     rec: tuple[NDArray, NDArray, NDArray, NDArray, NDArray],
@@ -48,9 +49,12 @@ def run_ticks(
 
     ``plant`` = (P, Q, A, pending delay queue (d, N, 3), queue head [int], d_sub (chunk, nsub,
     N, 3)); ``plant_c`` = [control period, physics step, physics steps per tick, lag, vehicle
-    a_max, ground?, has disturbance?, last tick]. ``law`` and ``law_c`` hold the law's
-    arrays and scalars (see :class:`~gcs_ptpf.core.law.LawArrays`); ``tables`` the chunk's time
-    tables; ``acc`` the metric accumulators; ``rec`` the record arrays (written every
+    a_max, ground?, has disturbance?, last tick].     ``law`` and ``law_c`` hold the law's
+    arrays and scalars (see :class:`~gcs_ptpf.core.law.LawArrays`; ``law[12]`` its ``active``
+    mask, (N, 1)); ``tables`` the chunk's time
+    tables (the obstacles' positions per tick with the rest of the obstacles, every kind, in one
+    :class:`~gcs_ptpf.core.obstacles.ObstacleArrays`); ``acc`` the metric accumulators; ``rec``
+    the record arrays (written every
     ``every`` ticks when ``every > 0``). ``resp`` and ``resp_c`` drive vehicles with a response
     model (:func:`~gcs_ptpf.plant.respond_kernel`) and the setpoint modes and prediction of
     :mod:`gcs_ptpf.core.setpoint`: ``resp`` = (S, H, H's head, I, reference P, reference V,
@@ -71,13 +75,13 @@ def run_ticks(
     ground = ground_f > 0.5
     has_d = has_d_f > 0.5
     last = int(last_f)
-    F, idx, w, D, b, Fb, fc, delta, gamma, K1, K2, K3 = law
+    F, idx, w, D, b, Fb, fc, delta, gamma, K1, K2, K3, in_graph = law
     hf, v_max, ff_f, a_max, form_f, a_printed = (
         law_c[0], law_c[1], law_c[2], law_c[3], law_c[4], law_c[5])
     ac = law_c[6:12]
     feedforward = ff_f > 0.5
     avoid_form = int(form_f)
-    ts, ref_tab, rho1_tab, rho2_tab, Pd_tab, obs_tab, Q_ob, radius, settle, wP, wQ, no_ref = tables
+    ts, ref_tab, rho1_tab, rho2_tab, Pd_tab, obs_tab, obst, settle, wP, wQ, no_ref = tables
     (max_xi1, max_xi2, viol1, viol2, final_err, min_dist, coll, peak, sat_n, nonf_n,
      active_n, active_hist, raw_peak) = acc
     rec_t, rec_vec, rec_env, rec_obs, rec_active = rec
@@ -99,6 +103,7 @@ def run_ticks(
         j = k - k0
         t = ts[j]
         ref = ref_tab[j] if k > 0 else no_ref  # sub-steps of [t_(k-1), t_k)
+        ob = ObstacleArrays(obs_tab[j], obst.velocity, obst.radius, obst.height, obst.kind)
         if shaped:
             law_inputs_kernel(mode, P, Q, Pr, Vr, leash_p, leash_v, predict, ring, wP_pred, wQ_pred,
                               tau_pred, PL, QL)
@@ -107,15 +112,16 @@ def run_ticks(
             QL[:] = Q
         u, norm, sat, nonf, active = law_kernel(
             F, idx, w, D, b, ref, Fb, fc, hf, PL, QL, delta, gamma, rho1_tab[j], rho2_tab[j],
-            K1, K2, v_max, feedforward, a_max, avoid_form, K3, ac, obs_tab[j], Q_ob, radius,
-            a_printed, terms, u_av, v_ids, v_grp, vc, PL, QL)
+            K1, K2, v_max, feedforward, a_max, avoid_form, K3, ac, ob, a_printed, terms, u_av,
+            v_ids, v_grp, vc, PL, QL)
+        u = u * in_graph  # (N, 1): 0 for a lost vehicle, commanded nothing (core.repair)
         if shaped:
             commit_kernel(mode, u, u_prev, jerk_step, Pr, Vr, hc, ring, setp)
         else:
             setp[2] = u
         oscillation_kernel(t, u, u_last, a_law, t_settle, osc)
         metrics_kernel(t, P, Q, F[0], terms[2], rho1_tab[j], rho2_tab[j], Pd_tab[j], u, delta,
-                       gamma, settle, obs_tab[j], radius, max_xi1, max_xi2, viol1, viol2,
+                       gamma, settle, ob, max_xi1, max_xi2, viol1, viol2,
                        final_err, min_dist, coll, peak)
         separation_kernel(t, P, v_grp, v_judged, v_near, sep_f, sep_i)
         raw_peak[:] = np.maximum(raw_peak, norm)

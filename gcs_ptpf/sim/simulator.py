@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -34,6 +34,7 @@ from gcs_ptpf.mission import Mission, assign_slots, random_spawn
 from gcs_ptpf.plant import Plant, ResponsePlant
 from gcs_ptpf.response import SETPOINT_MODES, ResponseModel
 from gcs_ptpf.sim.engine import run_ticks
+from gcs_ptpf.sim.losses import LossSchedule, VehicleLoss
 from gcs_ptpf.trajectory import Trajectory
 
 Progress = Callable[[float, float], None]  # (simulated time, total)
@@ -43,8 +44,12 @@ Progress = Callable[[float, float], None]  # (simulated time, total)
 class SimulationResult:
     metrics: dict[str, Any]
     trajectory: Trajectory | None
-    wall_seconds: float
+    wall_seconds: float  # the ticks alone: what the rate ("x real time") is computed from
     simulated_seconds: float
+    #: the first call of the tick kernel, on no ticks: numba's cache load (or compilation)
+    first_call_seconds: float = 0.0
+    #: from the start of the run to that first call: the law, the plant, the accumulators
+    setup_seconds: float = 0.0
 
     @property
     def realtime_factor(self) -> float:
@@ -77,13 +82,19 @@ def simulate(
     record: bool = True,
     record_rate: float = 100.0,
     progress: Progress | None = None,
+    lose: Sequence[VehicleLoss] = (),
+    repair: bool = True,
 ) -> SimulationResult:
-    """Integrate the closed loop of ``mission``; returns metrics and (optionally) the record."""
+    """Integrate the closed loop of ``mission``; returns metrics and (optionally) the record.
+
+    ``lose``: vehicles lost during the run, the graph repaired (``repair=False``: not repaired,
+    a negative control), :mod:`gcs_ptpf.sim.losses`."""
     cfg = law_config_for(mission, avoidance=avoidance, ablation=ablation)
     P0 = mission.vehicles.spawn if spawn is None else np.asarray(spawn, dtype=float)
     mission.validate_initial_errors(P0)
+    losses = LossSchedule(lose, cfg.graph, mission.control_rate, repair) if lose else None
     return _run(mission, cfg, P0, mission.make_disturbance(), duration, record, record_rate,
-                progress, [v.number for v in mission.vehicles.specs])
+                progress, [v.number for v in mission.vehicles.specs], losses=losses)
 
 
 def _judge(mission: Mission) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -104,7 +115,9 @@ def _run(
     progress: Progress | None,
     numbers: list[int],
     track_intervals: bool = True,
+    losses: LossSchedule | None = None,
 ) -> SimulationResult:
+    entered = time.perf_counter()
     n = P0.shape[0]
     T = mission.duration if duration is None else duration
     hc = 1.0 / mission.control_rate
@@ -139,12 +152,14 @@ def _run(
     plant_c = np.array([hc, hp, nsub, p.lag, p.a_max, 1.0 if p.ground else 0.0,
                         1.0 if has_d else 0.0, steps - 1])
     law_arrays = (law.state.data, la.idx, la.w, la.D, la.b, la.Fb, la.fc, la.delta, la.gamma,  # type: ignore[union-attr]
-                  la.K1, la.K2, la.K3)
+                  la.K1, la.K2, la.K3, la.active)
     law_c = np.concatenate([[hf, la.v_max, 1.0 if la.feedforward else 0.0, la.a_max,
                              la.avoid_form, la.a_printed], la.ac])
     wP, wQ = plant.disturbance_weights(hp, nsub)
     settle = np.ascontiguousarray(settle_T, dtype=float)
     no_ref = np.zeros((0, 2, 3))
+    # every kind in one struct of arrays; run_ticks puts each tick's positions in
+    obstacle_arrays = obstacles.arrays_at(obstacles.position0)
     hist_on = track_intervals and m > 0
     # Chunks bound the memory of the time tables (the disturbance table dominates).
     resp, resp_c = response_arrays(mission, P0, hc, hp, acc, float(settle_T.max()), cfg.controller.a_max)
@@ -154,9 +169,16 @@ def _run(
     ticks_kernel = fast(run_ticks) if compiled_plant else choose(run_ticks, n)
     acc.dt = hc
     chunk = max(1, min(steps, 2_000_000 // max(1, nsub * n * 3), 4096))
-    wall0 = time.perf_counter()
-    for k0 in range(0, steps, chunk):
-        k1 = min(steps, k0 + chunk)
+
+    def call(k0: int, k1: int, tables: tuple, hist: NDArray, d_sub: NDArray) -> None:
+        accs = (acc.max_xi1, acc.max_xi2, acc.violations1, acc.violations2, acc.final_error,
+                acc.min_distance, acc.collisions, acc.peak_accel, acc.saturated, acc.nonfinite,
+                acc.active_samples, hist, acc.raw_peak)
+        ticks_kernel(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
+                     law_arrays, law_c, tables, accs, rec, resp, resp_c, vsep)
+
+    def chunk_inputs(k0: int, k1: int) -> tuple[NDArray, tuple, NDArray, NDArray]:
+        """The time tables of ticks k0 .. k1 - 1, the activity history and the disturbance."""
         ts = hc * np.arange(k0, k1)
         sub_t = ((ts - hc)[:, None] + hf * np.arange(1, nf + 1)).ravel()  # sub-step ends in (t_(k-1), t_k]
         ref_tab = np.empty((k1 - k0, nf, 2, 3))
@@ -167,13 +189,24 @@ def _run(
             if has_d else np.zeros((0, nsub, n, 3)))
         tables = (ts, ref_tab, cfg.position_envelope.rho(ts), cfg.velocity_envelope.rho(ts),
                   cfg.reference.position(ts), np.ascontiguousarray(obstacles.positions(ts)),
-                  obstacles.velocity, obstacles.radius, settle, wP, wQ, no_ref)
+                  obstacle_arrays, settle, wP, wQ, no_ref)
         hist = np.zeros((k1 - k0 if hist_on else 0, n, m), dtype=np.bool_)
-        accs = (acc.max_xi1, acc.max_xi2, acc.violations1, acc.violations2, acc.final_error,
-                acc.min_distance, acc.collisions, acc.peak_accel, acc.saturated, acc.nonfinite,
-                acc.active_samples, hist, acc.raw_peak)
-        ticks_kernel(k0, k1, every, (plant.P, plant.Q, plant.A, pending, head, d_sub), plant_c,
-                  law_arrays, law_c, tables, accs, rec, resp, resp_c, vsep)
+        return ts, tables, hist, d_sub
+
+    # Start-up apart from the rate: one call on no ticks (k0 = k1: no effect; the same argument
+    # types as every chunk's) loads the compiled kernel from numba's cache (compiles it when the
+    # cache is cold) before the clock of the rate starts.
+    first0 = time.perf_counter()
+    call(0, 0, *chunk_inputs(0, 0)[1:])
+    first_call = time.perf_counter() - first0
+    setup = first0 - entered
+    wall0 = time.perf_counter()
+    sched = losses or LossSchedule((), cfg.graph, mission.control_rate)
+    for k0, k1 in sched.chunks(steps, chunk):
+        if sched.apply(k0, law, acc, vsep[3], resp[5]):  # a vehicle lost: the repaired graph
+            law_arrays = (*law_arrays[:1], la.idx, la.w, la.D, la.b, *law_arrays[5:12], la.active)
+        ts, tables, hist, d_sub = chunk_inputs(k0, k1)
+        call(k0, k1, tables, hist, d_sub)
         if hist_on:
             acc.fold_activity(ts, hist)
         if progress is not None:
@@ -188,9 +221,13 @@ def _run(
             xi1=vec[:, 5], xi2=vec[:, 6], u_avoid=vec[:, 7], rho1=rec[2][:, 0], rho2=rec[2][:, 1],
             P_d=rec[2][:, 2], obstacles=rec[3], avoid_active=rec[4], delta=cfg.delta,
             radii=obstacles.radius, dis_saf=cfg.avoidance.dis_saf if cfg.avoidance else 0.0,
-            settling_time=settle_T, vehicle_numbers=numbers,
+            settling_time=settle_T, vehicle_numbers=numbers, obstacle_heights=obstacles.height,
         )
-    metrics = acc.result()
+    if sched:
+        metrics = acc.result(sched.finish(acc, steps))
+        sched.report(metrics)
+    else:
+        metrics = acc.result()
     metrics["mission"] = mission.name
     metrics["control_rate"] = mission.control_rate
     metrics["physics_rate"] = mission.physics_rate
@@ -198,7 +235,9 @@ def _run(
     metrics["backend"] = backend() if compiled_plant else backend(n)
     metrics["wall_seconds"] = wall
     metrics["realtime_factor"] = (T / wall) if wall > 0 else None
-    return SimulationResult(metrics, traj, wall, T)
+    metrics["first_call_seconds"] = first_call
+    metrics["setup_seconds"] = setup
+    return SimulationResult(metrics, traj, wall, T, first_call, setup)
 
 
 def response_arrays(mission: Mission, P0: NDArray[np.float64], hc: float, hp: float,

@@ -26,15 +26,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.crc import crc16_columns
+from gcs_ptpf.mavlink.header import HEADER_V1, HEADER_V2, IFLAG_SIGNED, MAGIC_V1, MAGIC_V2, SIGNATURE_BYTES
 from gcs_ptpf.tlog.dialect import LookupTables, lookup_tables
 
 STAMP_BYTES = 8
-MAGIC_V1 = 0xFE
-MAGIC_V2 = 0xFD
-HEADER_V1 = 6
-HEADER_V2 = 10
-SIGNATURE_BYTES = 13
-IFLAG_SIGNED = 0x01
 #: Spike rule for stamps (not covered by the CRC): jump away from and back to the neighbours.
 SPIKE_US = 60_000_000
 #: An orphan record must be stamped within this of an accepted neighbour to be believed.

@@ -237,19 +237,20 @@ class Playback:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", type=Path, help="the .tlog to play back")
-    parser.add_argument("--speed", type=positive_float, default=1.0, help="times real time (default 1)")
+    parser.add_argument("--speed", type=positive_float, default=1.0,
+                        help="times real time (default %(default)g)")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind and send to")
     parser.add_argument(
         "--base-listen-port",
         type=port,
         default=DEFAULT_BASE_LISTEN_PORT,
-        help="vehicle k sends from this port + k (default 14580)",
+        help="vehicle k sends from this port + k (default %(default)s)",
     )
     parser.add_argument(
         "--base-send-port",
         type=port,
         default=DEFAULT_BASE_SEND_PORT,
-        help="vehicle k sends to this port + k (default 14540)",
+        help="vehicle k sends to this port + k (default %(default)s)",
     )
     parser.add_argument(
         "--systems",

@@ -13,9 +13,8 @@ connection would have produced.
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,9 +22,10 @@ from numpy.typing import NDArray
 from gcs_ptpf.errors import LogFormatError
 from gcs_ptpf.tlog import framing
 from gcs_ptpf.tlog.dialect import MessageSpec, msgid_of, specs
+from gcs_ptpf.tlog.table import MessageTable
+from gcs_ptpf.tlog.vehicle import VehicleSamples, vehicle_samples
 
-if TYPE_CHECKING:
-    from gcs_ptpf.tlog.vehicle import VehicleSamples
+__all__ = ["HOT_TYPES", "MessageTable", "TelemetryLog", "parse_tlog", "read_tlog"]
 
 #: Decoded natively and eagerly.
 HOT_TYPES: tuple[str, ...] = (
@@ -46,49 +46,6 @@ PROBE_BYTES = 64 * 1024
 #: HEARTBEAT ``type`` values that are not vehicles: GCS, gimbal, ADS-B, camera, ... (MAV_TYPE).
 NON_VEHICLE_TYPES = frozenset({6, 18, 26, 27, 30, 31, 32, 33, 34, 35, 36, 37, 38, 39, 41, 42})
 MAV_AUTOPILOT_INVALID = 8
-
-
-@dataclass(frozen=True)
-class MessageTable:
-    """All decoded messages of one type (optionally of one system), one row per message."""
-
-    name: str
-    msgid: int
-    record: NDArray[np.int64]  # index of each row's record in ``TelemetryLog.frames``
-    time_us: NDArray[np.int64]  # tlog stamp (wall clock of the writer), microseconds
-    sysid: NDArray[np.uint8]
-    compid: NDArray[np.uint8]
-    columns: dict[str, NDArray[Any]]
-    decoder: str  # "native" or "pymavlink"
-
-    def __len__(self) -> int:
-        return len(self.record)
-
-    def __getitem__(self, field: str) -> NDArray[Any]:
-        try:
-            return self.columns[field]
-        except KeyError:
-            raise KeyError(f"{self.name} has no field {field!r}; fields: {self.fields}") from None
-
-    def __contains__(self, field: object) -> bool:
-        return field in self.columns
-
-    @property
-    def fields(self) -> tuple[str, ...]:
-        return tuple(self.columns)
-
-    def select(self, rows: NDArray[np.bool_] | NDArray[np.intp]) -> MessageTable:
-        """The rows picked by a boolean mask or an index array."""
-        return MessageTable(
-            name=self.name,
-            msgid=self.msgid,
-            record=self.record[rows],
-            time_us=self.time_us[rows],
-            sysid=self.sysid[rows],
-            compid=self.compid[rows],
-            columns={k: v[rows] for k, v in self.columns.items()},
-            decoder=self.decoder,
-        )
 
 
 def decode_native(
@@ -325,8 +282,6 @@ class TelemetryLog:
 
     def vehicle(self, sysid: int, **kwargs: Any) -> VehicleSamples:
         """Time-ordered samples of one vehicle (see :mod:`gcs_ptpf.tlog.vehicle`)."""
-        from gcs_ptpf.tlog.vehicle import vehicle_samples
-
         return vehicle_samples(self, sysid, **kwargs)
 
 

@@ -22,7 +22,7 @@ stamp:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,9 +36,7 @@ from gcs_ptpf.frames import (
     geodetic_from_enu,
 )
 from gcs_ptpf.mavlink.modes import is_armed, mode_name
-
-if TYPE_CHECKING:
-    from gcs_ptpf.tlog.reader import MessageTable, TelemetryLog
+from gcs_ptpf.tlog.table import LogTables, MessageTable
 
 RESET_THRESHOLD_S = 1.0
 CLOCK_TYPES = (
@@ -268,7 +266,7 @@ def _series(
     return Series(name, t[order], table.time_us[order], table.record[order], segment[order], cols)
 
 
-def _autopilot_component(log: TelemetryLog, sysid: int) -> int:
+def _autopilot_component(log: LogTables, sysid: int) -> int:
     """The component whose heartbeat names an autopilot; else the busiest component."""
     hb = log.table("HEARTBEAT", sysid)
     real = hb.compid[hb["autopilot"] != 8] if len(hb) else hb.compid
@@ -291,7 +289,7 @@ class VehicleSamples:
     """
 
     def __init__(
-        self, log: TelemetryLog, sysid: int, *, reset_threshold_s: float = RESET_THRESHOLD_S
+        self, log: LogTables, sysid: int, *, reset_threshold_s: float = RESET_THRESHOLD_S
     ) -> None:
         if sysid not in log.systems and sysid not in set(
             log.table("SET_POSITION_TARGET_LOCAL_NED")["target_system"].tolist()
@@ -550,7 +548,7 @@ class VehicleSamples:
         return Track(t[order], enu[order], src[order], origin, v_origin, estimated)
 
 
-def vehicle_samples(log: TelemetryLog, sysid: int, **kwargs: Any) -> VehicleSamples:
+def vehicle_samples(log: LogTables, sysid: int, **kwargs: Any) -> VehicleSamples:
     """``VehicleSamples(log, sysid, ...)``; the function behind ``TelemetryLog.vehicle``."""
     return VehicleSamples(log, sysid, **kwargs)
 

@@ -46,11 +46,20 @@ def _datagrams() -> list[bytes]:
     ]
 
 
+def _pymavlink_only(link: VehicleLink) -> Any:
+    """A datagram handler that gives pymavlink every byte (and drops a cut tail, as UDP must)."""
+    def handle(data: bytes) -> tuple[int, bool]:
+        got = link._parse(data)
+        link._drop_partial()
+        return got
+    return handle
+
+
 def _link(port: int, slow: bool) -> tuple[VehicleLink, list[bytes]]:
     recorded: list[bytes] = []
     link = VehicleLink(0, f"udpin:127.0.0.1:{port}", SYSID, recorder=recorded.append)
     if slow:  # pymavlink parses everything, as before the fast path
-        link._handle_datagram = link._parse  # type: ignore[method-assign]
+        link._handle_datagram = _pymavlink_only(link)  # type: ignore[method-assign]
     return link, recorded
 
 
@@ -118,7 +127,7 @@ def test_setpoint_bytes_are_pymavlinks_and_recorded_as_sent() -> None:
             link.poll()
             time.sleep(0.001)
         recorded.clear()
-        seq0 = link.conn.mav.seq
+        seq0 = link.codec.seq
         for k in range(3):
             link.send_accel_setpoint(1000 + k, (0.5, -0.25, -1.0 * k))
         ref = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -130,7 +139,7 @@ def test_setpoint_bytes_are_pymavlinks_and_recorded_as_sent() -> None:
             ).pack(ref)
             ref.seq = (ref.seq + 1) % 256
             assert got == bytes(want) and recorded[k] == got
-        assert link.conn.mav.seq == (seq0 + 3) % 256 and link.counters.sent == 3
+        assert link.codec.seq == (seq0 + 3) % 256 and link.counters.sent == 3
     finally:
         rx.close()
         link.close()
@@ -192,8 +201,8 @@ def test_with_a_signing_key_unsigned_frames_are_left_to_pymavlinks_checks() -> N
     base = free_port_base(1)
     link, _rec = _link(base, slow=False)
     try:
-        link.conn.mav.signing.secret_key = bytes(range(32))
-        link.conn.mav.signing.allow_unsigned_callback = None  # refuse unsigned frames
+        # a key that only checks (refuses unsigned frames) and does not sign
+        link.codec.setup_signing(bytes(range(32)), link_id=1, sign_outgoing=False, allow_unsigned=None)
         _feed(link, base, _datagrams()[1:2])  # an unsigned LOCAL_POSITION_NED
         assert link.local is None and link.counters.local_positions == 0
         assert link.counters.unsigned >= 1  # refused, and counted as unsigned

@@ -26,7 +26,7 @@ def test_gcs_with_the_key_flies_a_signed_swarm(tmp_path: Path) -> None:
     for i, link in enumerate(f.runner.links):
         c = link.counters
         assert c.unsigned == 0 and c.bad_signature == 0 and c.local_positions > 100, (i, c)
-        assert link.conn.mav.signing.goodsig_count > 100
+        assert link.codec.signature_counts()[0] > 100
     for i, s in enumerate(f.status):
         assert s["link"]["rx_unsigned"] == 0 and s["link"]["rx_bad_signature"] == 0, (i, s["link"])
         assert s["setpoints"].get("accepted", 0) >= m["ticks"], (i, s["setpoints"])
