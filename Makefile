@@ -20,17 +20,16 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/mypy gcs_ptpf sitl_mock
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
 
+# every benchmark the README quotes, 3 runs each, round-robin: the README's tables with
+# median (min-max) per figure, the date, the machine and the load (benchmarks/run_all.py)
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_core.py
-	$(BIN)/python benchmarks/bench_tlog.py
-	$(BIN)/python benchmarks/bench_mock.py --quick
-	$(BIN)/python benchmarks/bench_link.py
-	$(BIN)/python benchmarks/bench_live.py
+	$(BIN)/python benchmarks/run_all.py --out out/bench.md
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache

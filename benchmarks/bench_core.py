@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/bench_core.py            # numba (if installed) and numpy
     .venv/bin/python benchmarks/bench_core.py --quick    # fewer repetitions
+    .venv/bin/python benchmarks/bench_core.py --steps --backends numba --sizes 1000,10000 \
+        --compare-tree /path/to/old/checkout    # the law step only, this tree vs another, one run
 
 Measures, in one run on this machine:
 1. microseconds per control step of :meth:`FormationLaw.step` (filters + controller +
@@ -11,6 +13,12 @@ Measures, in one run on this machine:
 3. the batched Monte Carlo: 1000 random starts of paper_flight.toml in one run.
 Each backend (numba-compiled kernels, plain numpy) runs in its own subprocess
 (``GCS_PTPF_JIT=0`` for numpy); compilation is excluded (a warm-up call first).
+
+``--steps`` times the law step only (1.), plus, at N >= 1000, the plain scipy-sparse prototype
+of the printed law (benchmarks/baseline_prototype.py) on the same placement in the same
+process: the ratio is the figure to quote (issue 16). ``--compare-tree DIR`` also runs the
+workers with ``PYTHONPATH=DIR`` (another checkout's source: the "before" of a change), one
+after the other in this run, and prints the ratios.
 """
 
 from __future__ import annotations
@@ -28,19 +36,22 @@ from machine import machine  # benchmarks/machine.py (scripts run from this fold
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def worker(quick: bool) -> dict:
+def worker(quick: bool, steps_only: bool = False, sizes: tuple[int, ...] = (6, 100, 1000, 10000)
+           ) -> dict:
     import numpy as np
 
+    import gcs_ptpf
     from gcs_ptpf.core.jit import backend
     from gcs_ptpf.core.law import FormationLaw, ObstacleField
     from gcs_ptpf.core.topology import Graph
     from gcs_ptpf.mission import load_mission
     from gcs_ptpf.sim.simulator import simulate, simulate_batch
 
-    out: dict = {"backend": backend(), "step_us": {}, "missions": {}}
+    out: dict = {"backend": backend(), "step_us": {}, "missions": {},
+                 "source": str(Path(gcs_ptpf.__file__).parents[1])}
     base = load_mission(ROOT / "mission_configs" / "paper_flight.toml")
     rng = np.random.default_rng(0)
-    for n in (6, 100, 1000, 10000):
+    for n in sizes:
         from dataclasses import replace
 
         cfg = replace(base.law, graph=Graph.chain(n),
@@ -79,6 +90,12 @@ def worker(quick: bool) -> dict:
             steady = float(np.median(blocks))
             out["step_us"][f"N={n},M={m}" + ("" if veh else ", no vehicle avoidance")] = \
                 f"{first:.0f} / {steady:.0f}"
+    if steps_only:
+        from baseline_prototype import time_prototype_step  # benchmarks/ (on sys.path)
+
+        out["prototype_us"] = {f"N={n},M=2": round(time_prototype_step(n, 2, quick=quick), 1)
+                               for n in sizes if n >= 1000}
+        return out
     out["shaped_step_us"] = shaped_steps(base, quick)
     for name in ("paper", "paper_intent", "paper_flight", "field_lawnmower"):
         mission = load_mission(ROOT / "mission_configs" / f"{name}.toml")
@@ -167,17 +184,35 @@ def main() -> int:
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", type=Path, help="write the results here too")
     ap.add_argument("--backends", default="numba,numpy")
+    ap.add_argument("--steps", action="store_true", help="the law step only (+ the prototype)")
+    ap.add_argument("--sizes", default="6,100,1000,10000", help="N of the step table")
+    ap.add_argument("--compare-tree", type=Path, help="also time this source tree (PYTHONPATH)")
     args = ap.parse_args()
+    sizes = tuple(int(x) for x in args.sizes.split(","))
     if args.worker:
-        print(json.dumps(worker(args.quick)))
+        print(json.dumps(worker(args.quick, args.steps, sizes)))
         return 0
     results = []
+    trees = [None] + ([args.compare_tree.resolve()] if args.compare_tree else [])
     for b in args.backends.split(","):
-        env = dict(os.environ, GCS_PTPF_JIT="0" if b == "numpy" else "1")
-        cmd = [sys.executable, __file__, "--worker"] + (["--quick"] if args.quick else [])
-        p = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
-        results.append(json.loads(p.stdout.strip().splitlines()[-1]))
+        for tree in trees:
+            env = dict(os.environ, GCS_PTPF_JIT="0" if b == "numpy" else "1")
+            if tree is not None:
+                env["PYTHONPATH"] = str(tree)
+            cmd = [sys.executable, __file__, "--worker", "--sizes", args.sizes] + \
+                (["--quick"] if args.quick else []) + (["--steps"] if args.steps else [])
+            p = subprocess.run(cmd, capture_output=True, text=True, env=env, check=True)
+            r = json.loads(p.stdout.strip().splitlines()[-1])
+            if tree is not None:
+                r["backend"] += f" ({tree})"
+            results.append(r)
     print(f"# core benchmark, {time.strftime('%Y-%m-%d')}, {machine()}\n")
+    if args.steps:
+        _print_steps(results)
+        if args.json:
+            args.json.write_text(json.dumps({"machine": machine(), "date": time.strftime("%Y-%m-%d"),
+                                             "results": results}, indent=2))
+        return 0
     print("| control step (us), transient / steady | " + " | ".join(r["backend"] for r in results) + " |")
     print("|---|" + "---:|" * len(results))
     for key in results[0]["step_us"]:
@@ -201,6 +236,26 @@ def main() -> int:
         args.json.write_text(json.dumps({"machine": machine(), "date": time.strftime("%Y-%m-%d"),
                                          "results": results}, indent=2))
     return 0
+
+
+def _print_steps(results: list[dict]) -> None:
+    """The step table (steady medians), the prototype's and the ratios, for ``--steps``."""
+    print("| control step (us), transient / steady | " + " | ".join(r["backend"] for r in results) + " |")
+    print("|---|" + "---:|" * len(results))
+    for key in results[0]["step_us"]:
+        print(f"| {key} | " + " | ".join(str(r["step_us"].get(key)) for r in results) + " |")
+    for key in results[0].get("prototype_us", {}):
+        print(f"| prototype (scipy sparse), {key} | "
+              + " | ".join(str(r["prototype_us"].get(key)) for r in results) + " |")
+        print(f"| prototype / law, {key} | " + " | ".join(
+            f"{r['prototype_us'][key] / float(r['step_us'][key].split(' / ')[1]):.2f}"
+            for r in results) + " |")
+    if len(results) > 1:
+        steady = [{k: float(v.split(" / ")[1]) for k, v in r["step_us"].items()} for r in results]
+        print("\n| step time, this tree / other tree | ratio |\n|---|---:|")
+        for key in steady[0]:
+            if key in steady[1]:
+                print(f"| {key} | {steady[0][key] / steady[1][key]:.2f} |")
 
 
 if __name__ == "__main__":

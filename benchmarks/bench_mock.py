@@ -17,6 +17,8 @@ shared cores here; the load generator uses the second one). Usage::
     .venv/bin/python benchmarks/bench_mock.py                 # both configurations, sweep N
     .venv/bin/python benchmarks/bench_mock.py --config A --counts 50,100,150
     .venv/bin/python benchmarks/bench_mock.py --quick         # shorter windows
+    .venv/bin/python benchmarks/bench_mock.py --config C --counts 250,500,1000   # 10 Hz at 1 kHz
+    BENCH_MOCK_PATH=/some/old/tree .venv/bin/python benchmarks/bench_mock.py ...  # another mock
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import contextlib
 import datetime
 import math
 import multiprocessing as mp
+import os
 import resource
 import selectors
 import socket
@@ -36,7 +39,9 @@ from pathlib import Path
 
 from machine import machine  # benchmarks/machine.py (scripts run from this folder)
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# BENCH_MOCK_PATH: a directory holding another sitl_mock package to measure (before/after ratios
+# in one session); the child process inherits it.
+sys.path.insert(0, os.environ.get("BENCH_MOCK_PATH") or str(Path(__file__).resolve().parents[1]))
 
 from sitl_mock import telemetry as tm
 from sitl_mock import wire
@@ -57,6 +62,7 @@ CONFIGS = {
     "B": Config("B: 250 Hz physics, 10 Hz LPN, 10 Hz setpoints", 250.0, 10.0, 10.0, "default"),
     "B50": Config("B50: 250 Hz physics, 10 Hz LPN, 50 Hz setpoints", 250.0, 10.0, 50.0,
                   "default"),
+    "C": Config("C: 1 kHz physics, 10 Hz LPN, 10 Hz setpoints", 1000.0, 10.0, 10.0, "default"),
 }
 #: 99th percentile of the loop's lag behind real time. The maximum is reported, not judged:
 #: on a shared machine the scheduler stalls any process now and then.
@@ -261,9 +267,13 @@ def main(argv: list[str] | None = None) -> int:
     resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
     warmup, window = (3.0, 6.0) if args.quick else (4.0, 10.0)
     sweeps = {"A": [25, 50, 100, 200, 300, 400, 500], "B": [250, 500, 1000, 1500, 2000, 2500],
-              "B50": [100, 250, 500, 750, 1000]}
+              "B50": [100, 250, 500, 750, 1000], "C": [250, 500, 1000]}
     print(f"# sitl_mock benchmark, {datetime.date.today().isoformat()}")
     print(f"# machine: {machine()}")
+    import sitl_mock
+
+    print(f"# sitl_mock: {Path(sitl_mock.__file__).parent}; load average at start "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     print(f"# window {window:.0f} s after {warmup:.0f} s warm-up; streams: "
           f"{'lean' if args.lean else 'default rates (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE,'}"
           f"{'' if args.lean else ' GPS_RAW_INT 1 Hz; ATTITUDE 10 Hz; GLOBAL_POSITION_INT,'}"
@@ -292,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
                 best = n
             elif not args.counts:
                 break
-        print(f"# {cfg.name}: largest count served in real time: {best}", flush=True)
+        print(f"# {cfg.name}: largest count served in real time: {best}; load average now "
+              f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
     return 0
 
 

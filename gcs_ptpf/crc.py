@@ -11,6 +11,7 @@ applied to a whole column of same-length packets at once (the .tlog reader).
 from __future__ import annotations
 
 import binascii
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,18 +45,18 @@ def crc16_hqx(data: bytes, crc: int = 0xFFFF) -> int:
     return _rev16(binascii.crc_hqx(data.translate(_REV8), _rev16(crc)))
 
 
+_scalar_crc: Callable[[bytes, int], int]
 try:  # fastcrc (Rust), which pymavlink itself depends on and prefers: ~0.2 us a frame
-    from fastcrc.crc16 import mcrf4xx as _mcrf4xx
+    from fastcrc.crc16 import mcrf4xx as _scalar_crc
 except ImportError:  # pragma: no cover - depends on the environment
-    _mcrf4xx = None
-_SCALAR = _mcrf4xx if _mcrf4xx is not None else crc16_hqx
+    _scalar_crc = crc16_hqx
 
 
 def crc16(data: bytes | bytearray | memoryview, extra: int | None = None, crc: int = 0xFFFF) -> int:
     """CRC-16/MCRF4XX of ``data`` continuing from ``crc``, then of the ``extra`` byte when given
     (MAVLink's CRC_EXTRA): fastcrc when installed, else :func:`crc16_hqx`; both are C."""
     buf = bytes(data) if extra is None else bytes(data) + bytes((extra,))
-    return int(_SCALAR(buf, crc))
+    return int(_scalar_crc(buf, crc))
 
 
 def crc16_columns(

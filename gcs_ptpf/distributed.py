@@ -1,5 +1,10 @@
 """Distributed mode: each agent's law on its own process or machine, messages over eclipse-zenoh.
 
+This module is the lock-step building block (a :class:`ZenohAgent` steps when told, waiting for
+its neighbours). The live agents (``gcs-ptpf agent`` / ``swarm``) use :mod:`gcs_ptpf.agent`
+instead: messages carrying the sender's mission time, bounded waits and extrapolation, loss
+detection and graph repair, on the live loop's machinery (docs/distributed.md).
+
 The control law needs, per agent, only the agent's own state and its in-neighbours' filter
 messages (:class:`~gcs_ptpf.core.filters.FilterMessage`, 12 numbers: q1, q2, F1, F2). A
 :class:`ZenohAgent` wraps one :class:`~gcs_ptpf.core.law.AgentLaw`: after its step at tick ``k``

@@ -127,8 +127,11 @@ def _finite(a: NDArray[np.float64], fill: float = 0.0) -> NDArray[np.float64]:
 def _heights(traj: Trajectory) -> NDArray[np.float64]:
     """(M,) obstacle heights: 0 for a sphere, > 0 for a cylinder (gcs_ptpf.core.obstacles)."""
     m = traj.obstacles.shape[1] if traj.obstacles.ndim == 3 else 0
-    h = traj.obstacle_heights
-    return np.zeros(m) if h is None else np.asarray(h, dtype=float).reshape(m)
+    out = np.zeros(m)
+    if traj.obstacle_heights is not None:  # (a record cut to fewer obstacles keeps the first)
+        h = np.asarray(traj.obstacle_heights, dtype=float).ravel()[:m]
+        out[: h.size] = h
+    return out
 
 
 def _distances(traj: Trajectory) -> NDArray[np.float64]:

@@ -33,6 +33,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -155,7 +156,7 @@ class VehicleFit:
     axes: tuple[AxisFit, AxisFit, AxisFit]
     clock: str
     #: What each axis' data were for the figure: (t, measured v, predicted v) per window, ENU.
-    traces: tuple[list[tuple[NDArray, NDArray, NDArray]], ...] = field(default=((), (), ()), repr=False)
+    traces: tuple[Sequence[tuple[NDArray, NDArray, NDArray]], ...] = field(default=((), (), ()), repr=False)
 
     def _arr(self, name: str) -> NDArray[np.float64]:
         return np.array([np.nan if getattr(a, name) is None else getattr(a, name) for a in self.axes])
@@ -782,8 +783,8 @@ def identify_vehicle(
     traces: dict[int, list] = {}
     for axis in range(3):
         name = AXIS_NAMES[ENU_FROM_NED.index(axis)]
-        wins = [build_window(data, axis, kind, a, b, clock) for ax, kind, a, b in specs if ax == axis]
-        wins = [w for w in wins if w is not None]
+        built = [build_window(data, axis, kind, a, b, clock) for ax, kind, a, b in specs if ax == axis]
+        wins = [w for w in built if w is not None]
         traces[axis] = []
         why = ""
         if ustd[axis] < MIN_COMMAND_STD or vstd[axis] < MIN_VELOCITY_STD:
@@ -806,7 +807,7 @@ def identify_vehicle(
             vb = Batch.of(val_wins)
             val_r2, val_rmse, vpred = _score(vb, p)
         sign = -1.0 if axis == 2 else 1.0
-        for ws, pr in ((fit_wins, pred), (val_wins, vpred if val_wins else None)):
+        for ws, pr in [(fit_wins, pred)] + ([(val_wins, vpred)] if val_wins else []):
             off = 0
             for w in ws:
                 k = len(w.v)

@@ -34,8 +34,8 @@ from gcs_ptpf.disturbance import Disturbance, GustDisturbance, PaperDisturbance,
 from gcs_ptpf.errors import MissionError
 from gcs_ptpf.frames import Geodetic
 from gcs_ptpf.mavlink.endpoints import default_sysid, repeated_on_a_link
+from gcs_ptpf.mission_fields import DEFAULT_ORIGIN as DEFAULT_ORIGIN  # re-exported (core/warmup.py)
 from gcs_ptpf.mission_fields import (
-    DEFAULT_ORIGIN,
     AvoidanceTable,
     ControlTable,
     EnvelopeTable,
@@ -54,8 +54,6 @@ from gcs_ptpf.plant import PlantParams
 from gcs_ptpf.response import SETPOINT_MODES, ResponseModel
 from gcs_ptpf.response import override as response_override
 from gcs_ptpf.response import profile as response_profile
-
-__all__ = ["DEFAULT_ORIGIN"]  # re-exported: gcs_ptpf.mission_fields holds it
 
 #: ``flight.endpoints = "ardupilot-sitl"``: instance k on TCP 5760 + 10 k (PX4's is FlightSpec's)
 ARDUPILOT_SITL_BASE_PORT = 5760
@@ -744,11 +742,11 @@ def _vehicle_specs(top: Section, count: int, spawn: NDArray, delta: NDArray, gam
                    sysid_base: int, fleet_response: ResponseModel | None = None,
                    plant: PlantParams | None = None) -> tuple[VehicleSpec, ...]:
     overrides: dict[int, Section] = {}
-    for s in top.sections("vehicle"):
-        num = s.integer("number", minimum=1, maximum=count)
+    for entry in top.sections("vehicle"):
+        num = entry.integer("number", minimum=1, maximum=count)
         if num in overrides:
-            raise s.fail("number", f"vehicle {num} is configured twice")
-        overrides[num] = s
+            raise entry.fail("number", f"vehicle {num} is configured twice")
+        overrides[num] = entry
     specs = []
     for i in range(count):
         num = i + 1

@@ -171,7 +171,8 @@ def replay(log: TelemetryLog, mission: Mission, sidecar: dict[str, Any] | None =
         t, obs = tick["t"], tick["obs"]
         st = law.state
         assert st is not None
-        out = LawOutput(t, tick["u"], ControlTerms(tick["terms"]), *tick["rho"], st.data[0].copy(),
+        rho1, rho2 = tick["rho"]
+        out = LawOutput(t, tick["u"], ControlTerms(tick["terms"]), rho1, rho2, st.data[0].copy(),
                         st.data[1].copy(), tick["u_av"], tick["act"], tick["nonf"], tick["sat"],
                         tick["norm"])
         P_d = mission.reference.position(t)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +50,11 @@ class Trajectory:
     def count(self) -> int:
         return self.P.shape[1]
 
+    def _optional_arrays(self) -> dict[str, Any]:
+        """The arrays saved only when there are any (``spray``, ``obstacle_heights``)."""
+        named = {"spray": self.spray, "obstacle_heights": self.obstacle_heights}
+        return {k: v for k, v in named.items() if v is not None}
+
     def save_npz(self, path: str | Path) -> Path:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
@@ -58,9 +64,7 @@ class Trajectory:
             obstacles=self.obstacles, avoid_active=self.avoid_active, delta=self.delta,
             radii=self.radii, dis_saf=self.dis_saf, settling_time=self.settling_time,
             vehicle_numbers=np.array(self.vehicle_numbers),
-            **({"spray": self.spray} if self.spray is not None else {}),
-            **({"obstacle_heights": self.obstacle_heights} if self.obstacle_heights is not None
-               else {}),
+            **self._optional_arrays(),
         )
         return p
 

@@ -368,8 +368,11 @@ def _udp_lines(sock: socket.socket, quit_flag: threading.Event) -> Lines:
                 continue
             except OSError:
                 return None
-            return data.decode("utf-8", "replace"), (
-                lambda s, a=addr: sock.sendto(s.encode()[:65000], a))
+
+            def reply(text: str, to: Any = addr) -> None:
+                sock.sendto(text.encode()[:65000], to)
+
+            return data.decode("utf-8", "replace"), reply
         return None
     return lines
 

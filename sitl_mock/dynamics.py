@@ -110,6 +110,9 @@ class VehicleDynamics:
         self.n_dxy = np.maximum(0, np.round(r("dead_time_xy") / h)).astype(np.intp)
         self.n_dz = np.maximum(0, np.round(r("dead_time_z") / h)).astype(np.intp)
         self._len = int(max(self.n_dxy.max(), self.n_dz.max())) + 1
+        # One dead time for all vehicles (a swarm of one autopilot): a slice, not a gather.
+        self._uniform_delay = bool((self.n_dxy == self.n_dxy[0]).all()
+                                   and (self.n_dz == self.n_dz[0]).all())
         self._k = 0
         self.tan = np.tan(np.radians(np.minimum(r("tilt_max_deg"), 89.9)))
         self.tilt_ref_g = np.array([p.tilt_ref_g for p in profs])
@@ -118,10 +121,17 @@ class VehicleDynamics:
         self.wn = r("tilt_wn")
         self.zeta = r("tilt_zeta")
         self.second_order = self.wn > 0
+        # Per-step constants, precomputed in the order the update multiplies them (the same
+        # floating-point numbers), and which stages a swarm needs at all.
+        self._all_second = bool(self.second_order.all())
+        self._wn2 = (self.wn * self.wn)[:, None]
+        self._two_zeta_wn = 2.0 * self.zeta[:, None] * self.wn[:, None]
+        self._so_col = self.second_order[:, None]
         tt = r("tau_tilt")
         self.k_tilt = np.where(tt > 0, -np.expm1(-h / np.maximum(tt, 1e-12)), 1.0)
         tz = r("tau_thrust")
         self.k_thrust = np.where(tz > 0, -np.expm1(-h / np.maximum(tz, 1e-12)), 1.0)
+        self._k_tilt_col = self.k_tilt[:, None]
         self.drag = np.stack([r("drag_xy"), r("drag_xy"), r("drag_z")], axis=1)
         self._any_drag = bool(self.drag.any())
         self.spoolup = r("spoolup")
@@ -219,22 +229,28 @@ class VehicleDynamics:
         k = self._k
         buf = self._buf
         buf[k] = f
-        fxy = buf[(k - self.n_dxy) % self._len, self._rows, :2]
-        fz = buf[(k - self.n_dz) % self._len, self._rows, 2]
+        if self._uniform_delay:
+            fxy = buf[(k - int(self.n_dxy[0])) % self._len, :, :2]
+            fz = buf[(k - int(self.n_dz[0])) % self._len, :, 2]
+        else:
+            fxy = buf[(k - self.n_dxy) % self._len, self._rows, :2]
+            fz = buf[(k - self.n_dz) % self._len, self._rows, 2]
         self._k = (k + 1) % self._len
         # Attitude (tilt vector) and thrust responses.
         s_d = fxy / np.maximum(fz, 0.05 * G)[:, None]
-        so = self.second_order
-        if so.any():
-            wn = self.wn[:, None]
-            sdot = self.Sdot + (wn * wn * (s_d - self.S) - 2.0 * self.zeta[:, None] * wn
-                                * self.Sdot) * h
+        if self._all_second:
+            sdot = self.Sdot + (self._wn2 * (s_d - self.S) - self._two_zeta_wn * self.Sdot) * h
+            self.S += sdot * h
+            self.Sdot[:] = sdot
+        elif self.second_order.any():
+            so = self._so_col
+            sdot = self.Sdot + (self._wn2 * (s_d - self.S) - self._two_zeta_wn * self.Sdot) * h
             s2 = self.S + sdot * h
-            s1 = self.S + (s_d - self.S) * self.k_tilt[:, None]
-            self.Sdot[:] = np.where(so[:, None], sdot, 0.0)
-            self.S[:] = np.where(so[:, None], s2, s1)
+            s1 = self.S + (s_d - self.S) * self._k_tilt_col
+            self.Sdot[:] = np.where(so, sdot, 0.0)
+            self.S[:] = np.where(so, s2, s1)
         else:
-            self.S += (s_d - self.S) * self.k_tilt[:, None]
+            self.S += (s_d - self.S) * self._k_tilt_col
         self.T += (fz - self.T) * self.k_thrust
         np.maximum(self.T, 0.0, out=self.T)
         F = self.F

@@ -183,7 +183,7 @@ class MockProcess:
         self._call("resume", i)
 
     def vehicle_status(self, i: int) -> dict[str, Any]:
-        return self._call("status", i)  # type: ignore[no-any-return]
+        return self._call("status", i)
 
     def stop(self) -> None:
         if self._conn is not None and self._proc is not None and self._proc.is_alive():

@@ -246,14 +246,20 @@ def fit(
                 trims[:, k_ax] = values
                 cands = [best] * len(values)
             else:
-                cands = [dataclasses.replace(best, **{name: float(v)}) for v in values]
+                cands = [dataclasses.replace(best, **_field_value(name, v)) for v in values]
                 trims = np.tile(trim, (len(values), 1))
             vel = replay(flight, cands, physics_rate, trim=trims)
             s = rms_fractions(flight, vel)[:, list(axes)].mean(axis=1)
             k = int(np.argmin(s))
             if s[k] < score:
                 best, score, trim = cands[k], float(s[k]), trims[k]
-    return best, score, tuple(float(x) for x in trim)
+    return best, score, (float(trim[0]), float(trim[1]), float(trim[2]))
+
+
+
+def _field_value(name: str, value: float) -> dict[str, Any]:
+    """``{name: value}`` for ``dataclasses.replace`` (one profile number, by name)."""
+    return {name: float(value)}
 
 
 def figure(flight: Flight, vel: NDArray[np.float64], title: str, path: Path) -> None:
@@ -286,7 +292,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="only the headline replay")
     args = ap.parse_args(argv)
     rows = []
-    variants = [(f"anchored, horizon {ANCHOR_HORIZON:g} s", {"horizon": ANCHOR_HORIZON})]
+    variants: list[tuple[str, dict[str, Any]]] = [
+        (f"anchored, horizon {ANCHOR_HORIZON:g} s", {"horizon": ANCHOR_HORIZON})]
     if not args.quick:
         variants += [("anchored at segment starts", {"horizon": math.inf}),
                      ("open loop (no anchor)", {"anchor": False})]

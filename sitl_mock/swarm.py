@@ -40,7 +40,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -170,8 +170,8 @@ class MockSwarm:
         n = self.count
         # ``plant``: any object with a_max and lag (a gcs_ptpf.plant.PlantParams, a mission's
         # plant, IdealLimits); only the ideal response profile uses them.
-        pp = plant if plant is not None else IdealLimits()
-        if dataclasses.is_dataclass(pp) and hasattr(pp, "ground"):
+        pp: Any = plant if plant is not None else IdealLimits()
+        if dataclasses.is_dataclass(pp) and not isinstance(pp, type) and hasattr(pp, "ground"):
             pp = dataclasses.replace(pp, ground=True)  # the mock always has a ground
         self.plant_params = pp
         self.responses = make_responses(response, self.dialects, float(pp.a_max), float(pp.lag))
@@ -245,7 +245,7 @@ class MockSwarm:
         self.on_behind: Callable[[float], None] | None = None
 
     @classmethod
-    def from_mission(cls, mission: Any, **overrides: Any) -> MockSwarm:
+    def from_mission(cls, mission: Any, **overrides: Any) -> Self:
         """A swarm for a mission (``gcs_ptpf.mission.Mission``): its vehicle count, spawn
         points, system ids, geodetic origin, plant limits, disturbance and per-vehicle
         autopilot (``auto`` means PX4). Keyword arguments override any of these."""

@@ -32,6 +32,9 @@ from sitl_mock.links import FrameSigner, LinkCounters, TcpServer, UdpEndpoint, f
 if TYPE_CHECKING:
     from sitl_mock.protocol import Endpoint
 
+#: rounds of one datagram per fault-free socket in one :meth:`SwarmLinks.handle` at most (the
+#: per-socket read limit of :meth:`sitl_mock.links.UdpEndpoint.recv`)
+UDP_ROUNDS = 64
 #: file descriptors kept free beyond the swarm's sockets (selector, pipes, logs, a few clients)
 FD_MARGIN = 64
 
@@ -269,26 +272,42 @@ class SwarmLinks:
             return []
 
     def handle(self, events: list[tuple[selectors.SelectorKey, int]]) -> None:
-        """Read every ready socket and hand what arrived to the vehicles' endpoints."""
-        for key, _mask in events:
-            kind, i = key.data[0], key.data[1]
-            if kind == "udp":
-                self._on_udp(i)
-            elif kind == "tcpl":
-                self._on_tcp_accept(i)
-            elif kind == "tcpc":
-                self._on_tcp_data(i, key.data[2])
+        """Read every ready socket and hand what arrived to the vehicles' endpoints.
 
-    def _on_udp(self, i: int) -> None:
+        A fault-free UDP link gives one datagram per round and the rounds repeat (a non-blocking
+        select) until no such socket has more, so a datagram costs one ``recvfrom``, not the two
+        of reading until EAGAIN; everything queued now is still delivered in this call. Links
+        with faults are drained at once, in the order the selector gave, so the fault draws
+        (one shared, seeded random stream) come in the same order as ever."""
+        for _ in range(UDP_ROUNDS):
+            more = False
+            for key, _mask in events:
+                kind, i = key.data[0], key.data[1]
+                if kind == "udp":
+                    more = self._on_udp(i) or more
+                elif kind == "tcpl":
+                    self._on_tcp_accept(i)
+                elif kind == "tcpc":
+                    self._on_tcp_data(i, key.data[2])
+            if not more:
+                return
+            events = [e for e in self.select(0.0) if e[0].data[0] == "udp"]
+
+    def _on_udp(self, i: int) -> bool:
+        """Handle what vehicle ``i``'s UDP socket holds: one datagram on a fault-free link
+        (True: there may be more), else all of them."""
         u = self.udp[i]
         if u is None:
-            return
+            return False
         f = self.faults[i]
-        clean = not (f.loss or f.silenced or f.killed or f.latency or f.jitter)
+        if not (f.loss or f.silenced or f.killed or f.latency or f.jitter):
+            try:
+                data, addr = u.sock.recvfrom(65535)
+            except OSError:  # EAGAIN, or e.g. ECONNREFUSED from an earlier send
+                return False
+            self.deliver(i, data, addr)  # no fault: no draw, as fate() would give 0
+            return True
         for data, addr in u.recv():
-            if clean:  # no fault on this link: no draw, as fate() would give 0
-                self.deliver(i, data, addr)
-                continue
             d = self.fate(i, "rx")
             if d is None:
                 continue
@@ -296,6 +315,7 @@ class SwarmLinks:
                 self.delayed.push(self.clock() + d, ("rx", i, data, addr))
                 continue
             self.deliver(i, data, addr)
+        return False
 
     def deliver(self, i: int, data: bytes, addr: tuple[str, int]) -> None:
         u = self.udp[i]

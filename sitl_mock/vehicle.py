@@ -133,6 +133,7 @@ class MockVehicle(Px4Reporting):
         b = int(base) if base == base else 0
         m = round(main) if main == main else 0
         s = round(sub) if sub == sub else 0
+        name: str | None
         if b & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             if m == 4 and s == 0:
                 name = "MISSION"

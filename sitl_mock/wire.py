@@ -15,13 +15,14 @@ fast path and pymavlink share that sequence counter) and one pymavlink parser pe
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from gcs_ptpf.mavlink.wire import MAGIC_V2, Frame, MessageSpec, pack_frame, spec, split_datagram
 
+_crc16: Callable[[bytes, int], int]
 try:  # the C CRC the ground station's codec uses too (gcs_ptpf.crc), called without its wrapper
     from fastcrc.crc16 import mcrf4xx as _crc16
 except ImportError:  # pragma: no cover - depends on the environment

@@ -113,7 +113,9 @@ def status_printer(mode: str, number: int) -> Any:
             return None
 
         def update(self, runner: LiveRunner, out: Any, t: float) -> None:
-            st = runner.law  # the DistributedLaw
+            from gcs_ptpf.agent.stepper import DistributedLaw
+
+            st = runner.law if isinstance(runner.law, DistributedLaw) else None  # an agent's is
             xi = 0.0
             if out is not None:
                 xi = float(abs((runner.states()[0] - out.q1 - runner.mission.law.delta) / out.rho1).max())

@@ -60,7 +60,7 @@ def merge_records(mission: Mission, folders: dict[int, Path], truth: Truth | Non
         if rp is not None and rp.exists():
             reports.append(json.loads(rp.read_text(encoding="utf-8")))
         else:
-            reports.append({"vehicle": num, "stop_reason": "no report (agent killed or failed)"})
+            reports.append({"vehicle": num, "stop_reason": None, "no_report": True})
     ticks = np.unique(np.concatenate([r["tick"] for r in recs.values()])) if recs else np.zeros(0, int)
     law = mission.law
     h = 1.0 / mission.flight.rate
@@ -137,6 +137,29 @@ def _append(rec: TrajectoryRecorder, t: float, P: NDArray, Q: NDArray, cur: dict
                obstacles=o_pos[:m] if o_pos is not None else np.zeros((m, 3)), avoid_active=act[:, :m])
 
 
+def _graph_history(mission: Mission, agents: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """metrics.json's ``graph`` (as ``run`` writes it): the mission's graph, then each change of
+    the lost set, dated by the first agent that declared it (agents may disagree for a tick or
+    two; each one's own repairs are in ``distributed.agents[*].events``)."""
+    from gcs_ptpf.core.repair import graph_record, repair_graph
+    from gcs_ptpf.core.topology import TopologyError
+
+    changes = sorted((float(e["t"]), tuple(sorted(e.get("lost", [])))) for a in agents
+                     for e in a["events"] if e.get("kind") == "graph_repair")
+    out = [graph_record(0.0, mission.law.graph)]
+    current: tuple[int, ...] = ()
+    for t, lost in changes:
+        if lost == current:
+            continue
+        current = lost
+        try:
+            g = repair_graph(mission.law.graph, [v - 1 for v in lost]).graph if lost else mission.law.graph
+        except TopologyError:
+            continue
+        out.append(graph_record(t, g))
+    return out
+
+
 def _extra(mission: Mission, reports: list[dict[str, Any]], completed: NDArray[np.bool_]
            ) -> dict[str, Any]:
     """The run-level keys of ``gcs-ptpf run``'s metrics, summed over the agents, plus
@@ -150,7 +173,8 @@ def _extra(mission: Mission, reports: list[dict[str, Any]], completed: NDArray[n
         vo = mi.get("vehicles_out") or []
         out_list.extend(vo)
         if not mi and not completed[reports.index(r)]:
-            out_list.append({"vehicle": r["vehicle"], "reason": r.get("stop_reason"), "t": None,
+            out_list.append({"vehicle": r["vehicle"], "t": None,
+                             "reason": "its agent ended without a report (killed or failed)",
                              "position": None, "last_sample_t": None})
     links: list[dict[str, Any]] = []
     for mi in ms:
@@ -177,7 +201,7 @@ def _extra(mission: Mission, reports: list[dict[str, Any]], completed: NDArray[n
                 "p50": float(np.median([v["p50"] for v in vals])),
                 "p99": float(max(v["p99"] for v in vals)), "max": float(max(v["max"] for v in vals))}
 
-    return {"mission": mission.name, "rate": mission.flight.rate,
+    return {"mission": mission.name, "rate": mission.flight.rate, "graph": _graph_history(mission, dist),
             "ticks": int(max([mi.get("ticks") or 0 for mi in ms] or [0])),
             "missed_ticks": int(sum(mi.get("missed_ticks") or 0 for mi in ms)),
             "stop_reason": stop, "exit_code": exit_code(stop, done, n),

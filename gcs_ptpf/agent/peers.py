@@ -109,8 +109,8 @@ class Inbox:
                     for old in sorted(held)[:-HISTORY]:
                         del held[old]
             else:
-                old = self.states.get(p.agent)
-                if old is None or p.tick > old.tick:
+                prev = self.states.get(p.agent)
+                if prev is None or p.tick > prev.tick:
                     self.states[p.agent] = p
             self.cv.notify_all()
 

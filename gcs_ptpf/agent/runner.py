@@ -28,6 +28,7 @@ from gcs_ptpf.agent.record import TickRecord
 from gcs_ptpf.agent.stepper import DistributedLaw, Keys
 from gcs_ptpf.agent.transport import Bus
 from gcs_ptpf.agent.wire import encode_clock
+from gcs_ptpf.core.law import AgentLaw
 from gcs_ptpf.core.topology import Graph
 from gcs_ptpf.errors import StartupError
 from gcs_ptpf.live.clock import WallClock
@@ -105,6 +106,15 @@ class AgentRunner(LiveRunner):
             self.event("initial_check_skipped", started=round(started, 3))
             return
         super().check_initial()
+
+    def warm_up(self) -> None:
+        # the agent's own kernels (one-agent filter advance and command) before take-off too:
+        # their first call loads them from numba's cache, which must not stall tick 1
+        scratch = AgentLaw(self.full.law, self.index)
+        msg = scratch.start(0.0)
+        P, Q, _age = self.states()
+        scratch.step(self.h, P[0], Q[0], dict.fromkeys(scratch.weights, msg))
+        super().warm_up()
 
     def mission_start(self) -> float:
         go = self.start_at if self.start_at is not None else self._agree_start()

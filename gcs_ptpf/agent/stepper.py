@@ -82,7 +82,7 @@ class DistributedLaw:
         self.index, self.count = index, config.count
         self.bus, self.keys, self.spec, self.h = bus, keys, spec, h
         self.speedup = speedup
-        self.event = event or (lambda kind, **info: None)
+        self.event: Callable[..., None] = event or (lambda kind, **info: None)
         self.inbox = Inbox(index, config.count)
         self.k: int | None = None
         self.t_joined = 0.0

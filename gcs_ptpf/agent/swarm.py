@@ -238,9 +238,9 @@ def run_swarm(mission_path: Path, out: Path, *, mock: bool = True, speedup: floa
                  np.stack([s[2] for s in truth_samples]))
     folders = {a.number: a.folder for a in agents}
     metrics, mt, traj, traj_t, reports = merge_records(mission, folders, truth)
-    for r, a in zip(reports, agents, strict=True):
-        if a.killed_at is not None:
-            r["killed_at"] = a.killed_at
+    for report, agent in zip(reports, agents, strict=True):
+        if agent.killed_at is not None:
+            report["killed_at"] = agent.killed_at
     from gcs_ptpf.sim.outputs import write_run_outputs
 
     a_max = mission.law.controller.a_max

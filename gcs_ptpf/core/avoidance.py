@@ -332,8 +332,9 @@ def predict_collisions(
 ) -> tuple[Prediction, NDArray[np.float64], NDArray[np.float64]]:
     """Collision prediction (4)-(8) for all N x M pairs; also returns n_ib and Q_i - Q_ob.
     ``height`` (M,): the obstacles are vertical capsules (cylinders) of these heights."""
+    p, q = _f(P, Q)
     d, closing, dt, dmin, threat, brake, clearance, unit, vrel, _b = prediction_kernel(
-        *_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius, height), avoidance_constants(params))
+        p, q, obstacle_arrays(P_ob, Q_ob, radius, height), avoidance_constants(params))
     return Prediction(d, closing, dt, dmin, threat, brake, clearance), unit, vrel
 
 
@@ -348,8 +349,9 @@ def clearance_and_gradients(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Clearance x (N, M) after braking (8) and its gradients w.r.t. P_i and Q_i (N, M, 3)."""
     c = avoidance_constants(params)
+    p, q = _f(P, Q)
     d, closing, _dt, _dmin, _thr, _brake, clearance, unit, vrel, beside = prediction_kernel(
-        *_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius, height), c)
+        p, q, obstacle_arrays(P_ob, Q_ob, radius, height), c)
     n, m = clearance.shape
     gP, gQ = obstacle_gradients(d.ravel(), closing.ravel(), unit.reshape(-1, 3),
                                 vrel.reshape(-1, 3), beside.ravel(), float(c[2]))
@@ -370,11 +372,12 @@ def repulsion(
     Active pairs: predicted threat (beta = 1) and clearance within ``dis_saf``. ``height``
     (M,): the obstacles are vertical capsules (cylinders) of these heights.
     """
-    return repulsion_kernel(*_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius, height),
+    p, q = _f(P, Q)
+    return repulsion_kernel(p, q, obstacle_arrays(P_ob, Q_ob, radius, height),
                             np.asarray(params.K3, dtype=float), avoidance_constants(params))
 
 
-def _f(*arrays: NDArray) -> tuple[NDArray, ...]:
+def _f(*arrays: ArrayLike) -> tuple[NDArray, ...]:
     return tuple(np.ascontiguousarray(a, dtype=float) for a in arrays)
 
 
@@ -407,9 +410,11 @@ def printed_avoidance_experimental(
     and the gradients (29)/(30) read as (29) twice. It divides by r2 (0 when tracking is good):
     do not fly it. Returned with the sign of (19) applied (u = -K2 r2 + this).
     """
+    p, q = _f(P, Q)
+    r2c, mu2c = _f(r2, mu2)
     return printed_avoidance_kernel(
-        *_f(P, Q), obstacle_arrays(P_ob, Q_ob, radius), np.asarray(params.K3, dtype=float),
-        avoidance_constants(params), *_f(r2, mu2), float(a_max))
+        p, q, obstacle_arrays(P_ob, Q_ob, radius), np.asarray(params.K3, dtype=float),
+        avoidance_constants(params), r2c, mu2c, float(a_max))
 
 
 def gate_distance(params: AvoidanceParams, closing_speed: float) -> float:

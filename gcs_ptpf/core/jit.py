@@ -16,6 +16,7 @@ transcendental functions) catch up with numba's element loops. Callers pick with
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
 import types
 from collections.abc import Callable
@@ -28,12 +29,22 @@ F = TypeVar("F", bound=Callable[..., Any])
 # ~10 % less speed. Set NUMBA_OPT yourself to override.
 os.environ.setdefault("NUMBA_OPT", "1")
 
-try:  # pragma: no cover - depends on the environment
-    import numba as _numba
-except ImportError:  # pragma: no cover
-    _numba = None
+# numba is imported with the first compiled twin (:func:`fast`), not here: its import, and its
+# CPU target's start (which imports scipy.linalg), are most of the start-up of a command that
+# runs no compiled kernel (GCS_PTPF_JIT=0, or no kernel call at all; docs/performance.md).
+_numba: Any = None
+ENABLED: bool = (os.environ.get("GCS_PTPF_JIT", "1") != "0"
+                 and importlib.util.find_spec("numba") is not None)
 
-ENABLED: bool = _numba is not None and os.environ.get("GCS_PTPF_JIT", "1") != "0"
+
+def _numba_module() -> Any:
+    """numba, imported on first use."""
+    global _numba
+    if _numba is None:
+        import numba
+
+        _numba = numba
+    return _numba
 #: vehicles at or below which the compiled twins are used
 SMALL_N = int(os.environ.get("GCS_PTPF_JIT_MAX_N", "2000"))
 
@@ -76,13 +87,14 @@ def fast(fn: F) -> F:
     name = fn.__name__
     twin = _TWINS.get(name)
     if twin is None:
+        nb = _numba_module()
         if not _TWINS:
-            _numba.config.CACHE_DIR = str(cache_dir())  # type: ignore[union-attr]
+            nb.config.CACHE_DIR = str(cache_dir())
         g = dict(fn.__globals__)
         twin_fn = types.FunctionType(fn.__code__, g, name, fn.__defaults__, fn.__closure__)
         twin_fn.__qualname__ = fn.__qualname__
         twin_fn.__module__ = fn.__module__
-        twin = _numba.njit(cache=True, nogil=True)(twin_fn)  # type: ignore[union-attr]
+        twin = nb.njit(cache=True, nogil=True)(twin_fn)
         _TWINS[name] = twin
         # Calls from this twin to other kernels go to their twins (resolved at compile time).
         for callee in fn.__code__.co_names:
@@ -104,6 +116,6 @@ def compiled(n: int) -> bool:
 
 def backend(n: int | None = None) -> str:
     """'numba <version>' or 'numpy' (for benchmarks and metrics)."""
-    if ENABLED and _numba is not None and (n is None or n <= SMALL_N):
-        return f"numba {_numba.__version__}"
+    if ENABLED and (n is None or n <= SMALL_N):
+        return f"numba {_numba_module().__version__}"
     return "numpy"

@@ -499,9 +499,10 @@ class AgentLaw:
         u_av = np.empty((1, 3))
         q1 = m.data[0:1].copy()
         q2 = m.data[1:2].copy()
-        others = sorted(j for j in (states or {}) if j != self.index)
-        Pn = np.array([states[j].position for j in others], dtype=float).reshape(-1, 3)  # type: ignore[index]
-        Qn = np.array([states[j].velocity for j in others], dtype=float).reshape(-1, 3)  # type: ignore[index]
+        known = states or {}
+        others = sorted(j for j in known if j != self.index)
+        Pn = np.array([known[j].position for j in others], dtype=np.float64).reshape(-1, 3)
+        Qn = np.array([known[j].velocity for j in others], dtype=np.float64).reshape(-1, 3)
         idn = np.array(others, dtype=np.int64)
         u, norm, sat, nonf, active = choose(command_kernel, 1)(
             np.asarray(P, dtype=float).reshape(1, 3), np.asarray(Q, dtype=float).reshape(1, 3),

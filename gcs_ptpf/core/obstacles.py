@@ -47,6 +47,8 @@ class ObstacleArrays(NamedTuple):
 
 
 def _col(a: ArrayLike | None, m: int, dtype: type = float) -> NDArray:
+    if isinstance(a, np.ndarray) and a.dtype == dtype and a.shape == (m,) and a.flags.c_contiguous:
+        return a  # the per-tick snapshot (ObstacleField.at) passes its own arrays on: no copy
     return np.zeros(m, dtype=dtype) if a is None else np.ascontiguousarray(a, dtype=dtype).reshape(m)
 
 

@@ -40,7 +40,7 @@ from gcs_ptpf.core.jit import kernel
 #: row x other pairs up to which the broad phase checks every pair (N = 200 vehicles)
 BRUTE_PAIRS = 40_000
 
-#: ... and up to which the element loops do (binning pays off sooner there)
+#: ... and up to which the element loops do (the cell list pays off sooner there)
 BRUTE_LOOPS = 4096
 
 #: m: how far the predicted miss across the line of sight must be to outweigh the step to the right
@@ -235,39 +235,49 @@ def vehicle_push_loops(
         if np.isfinite(qi) and np.isfinite(P[i, 0]) and np.isfinite(P[i, 1]) and np.isfinite(P[i, 2]):
             vr = qi + vn
             reach_r[i] = sep + margin + vr * vr / (2.0 * a_brake)
-    # Broad phase: all pairs when few; else the others binned by (group, X cell of a quarter of
-    # the largest reach) with a counting sort, and each row looks at the cells its own reach
-    # covers.
+    # Broad phase: all pairs when few; else a uniform grid (cell list) over (group, x, y): the
+    # others counting-sorted by cell, each row looks at the cells its own reach covers. Cells
+    # are half the largest reach (a row scans at most 5 x 5), coarser when the swarm is spread
+    # out (at most ~4 per vehicle and group). Vertically the swarm is thin: no z cells.
     brute = k * m <= BRUTE_LOOPS
     order = np.arange(m)
     start = np.zeros(2, dtype=np.int64)
-    lo, w, nc, g0, ng = 0.0, 1.0, 1, 0, 1
+    lox, loy, hix, hiy, w, ncx, ncy, g0, ng = 0.0, 0.0, 0.0, 0.0, 1.0, 1, 1, 0, 1
     if not brute:
-        lo = np.inf
-        hi = -np.inf
+        lox = np.inf
+        loy = np.inf
+        hix = -np.inf
+        hiy = -np.inf
         g0 = grpn.min()
         for j in range(m):
             if np.isfinite(Pn[j, 0]) and np.isfinite(Pn[j, 1]) and np.isfinite(Pn[j, 2]):
-                lo = min(lo, Pn[j, 0])
-                hi = max(hi, Pn[j, 0])
-        w = max(reach_r.max(), 1e-3) / 4.0
-        if not np.isfinite(lo):
+                lox = min(lox, Pn[j, 0])
+                hix = max(hix, Pn[j, 0])
+                loy = min(loy, Pn[j, 1])
+                hiy = max(hiy, Pn[j, 1])
+        if not np.isfinite(lox):
             return u, count
         ng = int(grpn.max() - g0) + 1
-        cells = 4 * (m // ng) + 64  # per group: far-flung vehicles get coarser cells, not more
-        w = max(w, (hi - lo) / cells)
-        nc = int((hi - lo) / w) + 1
-        if ng * nc > 16 * m + 4096:  # very many groups: all pairs (still grouped)
+        w = max(reach_r.max(), 1e-3) / 2.0
+        budget = 4 * (m // ng) + 64  # cells per group
+        while (int((hix - lox) / w) + 1) * (int((hiy - loy) / w) + 1) > budget:
+            w *= 1.5
+        ncx = int((hix - lox) / w) + 1
+        ncy = int((hiy - loy) / w) + 1
+        if ng * ncx * ncy > 16 * m + 4096:  # very many groups: all pairs (still grouped)
             brute = True
         else:
-            start = np.zeros(ng * nc + 1, dtype=np.int64)
+            nb = ng * ncx * ncy
+            start = np.zeros(nb + 1, dtype=np.int64)
             bins = np.full(m, -1, dtype=np.int64)
             for j in range(m):
                 if np.isfinite(Pn[j, 0]) and np.isfinite(Pn[j, 1]) and np.isfinite(Pn[j, 2]):
-                    b = (grpn[j] - g0) * nc + min(int((Pn[j, 0] - lo) / w), nc - 1)
+                    cx = min(int((Pn[j, 0] - lox) / w), ncx - 1)
+                    cy = min(int((Pn[j, 1] - loy) / w), ncy - 1)
+                    b = ((grpn[j] - g0) * ncx + cx) * ncy + cy
                     bins[j] = b
                     start[b + 1] += 1
-            for b in range(ng * nc):
+            for b in range(nb):
                 start[b + 1] += start[b]
             fill = start[:-1].copy()
             order = np.empty(m, dtype=np.int64)
@@ -276,76 +286,84 @@ def vehicle_push_loops(
                 if b >= 0:
                     order[fill[b]] = j
                     fill[b] += 1
-            order = order[: start[ng * nc]]
+            order = order[: start[nb]]
     for i in range(k):
         reach = reach_r[i]
         if reach < 0:
             continue
-        if brute:
-            q0, q1 = 0, m
-        else:
+        c0x, c1x, c0y, c1y, g = 0, 0, 0, 0, 0
+        if not brute:
             g = grp[i] - g0
-            x = P[i, 0] - lo
-            if g < 0 or g >= ng or x < -reach or x > (hi - lo) + reach:
+            x = P[i, 0] - lox
+            y = P[i, 1] - loy
+            if (g < 0 or g >= ng or x < -reach or x > (hix - lox) + reach or y < -reach
+                    or y > (hiy - loy) + reach):
                 continue
-            c0 = min(max(int(np.floor((x - reach) / w)), 0), nc - 1)
-            c1 = min(max(int(np.floor((x + reach) / w)), 0), nc - 1)
-            q0 = start[g * nc + c0]
-            q1 = start[g * nc + c1 + 1]
+            c0x = min(max(int(np.floor((x - reach) / w)), 0), ncx - 1)
+            c1x = min(max(int(np.floor((x + reach) / w)), 0), ncx - 1)
+            c0y = min(max(int(np.floor((y - reach) / w)), 0), ncy - 1)
+            c1y = min(max(int(np.floor((y + reach) / w)), 0), ncy - 1)
         r2 = reach * reach
-        for q in range(q0, q1):
-            j = order[q]
-            rx = P[i, 0] - Pn[j, 0]
-            ry = P[i, 1] - Pn[j, 1]
-            rz = P[i, 2] - Pn[j, 2]
-            d2 = rx * rx + ry * ry + rz * rz
-            if not d2 <= r2 or grp[i] != grpn[j] or ids[i] == idn[j]:
-                continue
-            d = np.sqrt(d2)
-            vx = Q[i, 0] - Qn[j, 0]
-            vy = Q[i, 1] - Qn[j, 1]
-            vz = Q[i, 2] - Qn[j, 2]
-            dd = max(d, 1e-12)
-            nx, ny, nz = rx / dd, ry / dd, rz / dd
-            closing = vx * nx + vy * ny + vz * nz
-            v2 = vx * vx + vy * vy + vz * vz
-            dt = -(rx * vx + ry * vy + rz * vz) / v2 if v2 > eps else 0.0
-            dt = min(max(dt, 0.0), horizon)
-            mx, my, mz = rx + vx * dt, ry + vy * dt, rz + vz * dt
-            if not np.sqrt(mx * mx + my * my + mz * mz) <= sep + margin:
-                continue
-            approach = max(-closing, 0.0)
-            clearance = d - sep - approach * approach / (2.0 * a_brake)
-            if not clearance <= margin:
-                continue
-            cc = approach / a_brake
-            gx = nx + cc * (vx - closing * nx) / dd + cc * nx
-            gy = ny + cc * (vy - closing * ny) / dd + cc * ny
-            gz = nz + cc * (vz - closing * nz) / dd + cc * nz
-            jd = idn[j]
-            sx = mx + Dr[i, 0] - Dall[jd, 0]
-            sy = my + Dr[i, 1] - Dall[jd, 1]
-            sz = mz + Dr[i, 2] - Dall[jd, 2]
-            along = sx * nx + sy * ny + sz * nz
-            sx, sy, sz = sx - along * nx, sy - along * ny, sz - along * nz
-            hx, hy, hz = -ny, nx, 0.0
-            if np.sqrt(hx * hx + hy * hy) < 1e-6:
-                hx, hy, hz = 0.0, -nz, ny
-            hn = max(np.sqrt(hx * hx + hy * hy + hz * hz), 1e-12)
-            sx += SIDE_BLEND * hx / hn
-            sy += SIDE_BLEND * hy / hn
-            sz += SIDE_BLEND * hz / hn
-            sn = max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-12)
-            gx += lateral * sx / sn
-            gy += lateral * sy / sn
-            gz += lateral * sz / sn
-            gn = np.sqrt(gx * gx + gy * gy + gz * gz)
-            scale = min(1.0, GRAD_CAP / max(gn, 1e-12))
-            mag = (1.0 / max(clearance, xmin) - 1.0 / margin) * scale
-            u[i, 0] += gx * mag * K3[0]
-            u[i, 1] += gy * mag * K3[1]
-            u[i, 2] += gz * mag * K3[2]
-            count[i] += 1
+        for cx in range(c0x, c1x + 1):
+            if brute:
+                q0, q1 = 0, m
+            else:
+                col = (g * ncx + cx) * ncy
+                q0 = start[col + c0y]
+                q1 = start[col + c1y + 1]
+            for q in range(q0, q1):
+                j = order[q]
+                rx = P[i, 0] - Pn[j, 0]
+                ry = P[i, 1] - Pn[j, 1]
+                rz = P[i, 2] - Pn[j, 2]
+                d2 = rx * rx + ry * ry + rz * rz
+                if not d2 <= r2 or grp[i] != grpn[j] or ids[i] == idn[j]:
+                    continue
+                d = np.sqrt(d2)
+                vx = Q[i, 0] - Qn[j, 0]
+                vy = Q[i, 1] - Qn[j, 1]
+                vz = Q[i, 2] - Qn[j, 2]
+                dd = max(d, 1e-12)
+                nx, ny, nz = rx / dd, ry / dd, rz / dd
+                closing = vx * nx + vy * ny + vz * nz
+                v2 = vx * vx + vy * vy + vz * vz
+                dt = -(rx * vx + ry * vy + rz * vz) / v2 if v2 > eps else 0.0
+                dt = min(max(dt, 0.0), horizon)
+                mx, my, mz = rx + vx * dt, ry + vy * dt, rz + vz * dt
+                if not np.sqrt(mx * mx + my * my + mz * mz) <= sep + margin:
+                    continue
+                approach = max(-closing, 0.0)
+                clearance = d - sep - approach * approach / (2.0 * a_brake)
+                if not clearance <= margin:
+                    continue
+                cc = approach / a_brake
+                gx = nx + cc * (vx - closing * nx) / dd + cc * nx
+                gy = ny + cc * (vy - closing * ny) / dd + cc * ny
+                gz = nz + cc * (vz - closing * nz) / dd + cc * nz
+                jd = idn[j]
+                sx = mx + Dr[i, 0] - Dall[jd, 0]
+                sy = my + Dr[i, 1] - Dall[jd, 1]
+                sz = mz + Dr[i, 2] - Dall[jd, 2]
+                along = sx * nx + sy * ny + sz * nz
+                sx, sy, sz = sx - along * nx, sy - along * ny, sz - along * nz
+                hx, hy, hz = -ny, nx, 0.0
+                if np.sqrt(hx * hx + hy * hy) < 1e-6:
+                    hx, hy, hz = 0.0, -nz, ny
+                hn = max(np.sqrt(hx * hx + hy * hy + hz * hz), 1e-12)
+                sx += SIDE_BLEND * hx / hn
+                sy += SIDE_BLEND * hy / hn
+                sz += SIDE_BLEND * hz / hn
+                sn = max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-12)
+                gx += lateral * sx / sn
+                gy += lateral * sy / sn
+                gz += lateral * sz / sn
+                gn = np.sqrt(gx * gx + gy * gy + gz * gz)
+                scale = min(1.0, GRAD_CAP / max(gn, 1e-12))
+                mag = (1.0 / max(clearance, xmin) - 1.0 / margin) * scale
+                u[i, 0] += gx * mag * K3[0]
+                u[i, 1] += gy * mag * K3[1]
+                u[i, 2] += gz * mag * K3[2]
+                count[i] += 1
     return clamp_rows(u, vc[7]), count
 
 

@@ -152,7 +152,8 @@ class Graph:
     @property
     def in_degree(self) -> NDArray[np.float64]:
         """D_i = sum_j a_ij (the in-degree matrix's diagonal)."""
-        return np.bincount(self.receivers, weights=self.weights, minlength=self.count)
+        return np.asarray(np.bincount(self.receivers, weights=self.weights, minlength=self.count),
+                          dtype=np.float64)
 
     @property
     def laplacian(self) -> NDArray[np.float64]:
@@ -203,7 +204,7 @@ class Graph:
         order = np.argsort(self.senders, kind="stable")
         snd, rec = self.senders[order], self.receivers[order]
         starts = np.searchsorted(snd, np.arange(n + 1))
-        frontier = list(np.flatnonzero(seen))
+        frontier = [int(j) for j in np.flatnonzero(seen)]
         while frontier:
             j = frontier.pop()
             for i in rec[starts[j] : starts[j + 1]]:
@@ -243,7 +244,7 @@ class Graph:
         if self.lost:  # the vehicles in the graph only (a lost one's row and column are empty)
             keep = np.flatnonzero(self.active)
             H = H[np.ix_(keep, keep)]
-        theta = np.linalg.solve(H, np.ones(H.shape[0]))
+        theta = np.asarray(np.linalg.solve(H, np.ones(H.shape[0])), dtype=np.float64)
         P = np.diag(1.0 / theta)
         Q = P @ H + H.T @ P
         eig = np.linalg.eigvalsh(0.5 * (Q + Q.T))

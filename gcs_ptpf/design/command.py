@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from gcs_ptpf.cli_types import nonnegative_float, nonnegative_int, positive_float, positive_or_inf
-from gcs_ptpf.design.check import check_mission, format_report, platform_for
+from gcs_ptpf.design.check import CheckReport, check_mission, format_report, platform_for
 from gcs_ptpf.mission import load_mission
 from gcs_ptpf.vehicle_options import add_vehicle_arguments, apply_vehicle_arguments
 
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
     return 0 if report.flyable else 1
 
 
-def _print(report) -> None:  # type: ignore[no-untyped-def]
+def _print(report: CheckReport) -> None:
     if not sys.stdout.isatty():
         print(format_report(report))
         return

@@ -176,14 +176,14 @@ def compute_coverage(field: MultiPolygon, swath_m: float, P: NDArray[np.float64]
     half = 0.5 * swath_m
     step = max(swath_m / 4, 2 * cell)
     runs = spray_runs(P, on)
-    count = np.zeros(nx * ny, dtype=np.int32)
+    flat = np.zeros(nx * ny, dtype=np.int32)
     stamp = np.zeros(nx * ny, dtype=bool)  # one run's cells: a run counts once per cell
     for r in runs:
         idx = _stamp(_quads(r, half, step), x0, y0, cell, nx, ny)
         stamp[idx] = True
-        count += stamp
+        flat += stamp
         stamp[idx] = False
-    count = count.reshape(ny, nx)
+    count = flat.reshape(ny, nx)
     a = cell * cell
     field_cells = int(in_field.sum())
     sprayed = count > 0
@@ -222,7 +222,7 @@ def coverage_figure(cov: Coverage, field: MultiPolygon, P: NDArray[np.float64],
     img[cov.in_field & (cov.count >= 2)] = 3  # overlap
     img[~cov.in_field & (cov.count > 0)] = 4  # off-field spray
     cmap = ListedColormap(["white", "#d62728", "#8fd18f", "#ff9f1c", "#9e9e9e"])
-    ny, nx = img.shape
+    ny, nx = cov.count.shape
     extent = (cov.x0, cov.x0 + nx * cov.cell, cov.y0, cov.y0 + ny * cov.cell)
     fig, ax = plt.subplots(figsize=(9, 9 * ny / max(nx, 1) + 0.8))
     ax.imshow(img, origin="lower", extent=extent, cmap=cmap, vmin=0, vmax=4,

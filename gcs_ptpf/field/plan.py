@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 from shapely import affinity
 from shapely.geometry import MultiPolygon, box
 
+from gcs_ptpf.core.reference import PathReference
 from gcs_ptpf.errors import UserError
 from gcs_ptpf.field.geometry import field_centre, load_field, to_mission_frame
 from gcs_ptpf.frames import Geodetic
@@ -369,6 +370,7 @@ def run(args: argparse.Namespace) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text, encoding="utf-8")
     mission = load_mission(args.out)  # what we wrote must parse
+    assert isinstance(mission.reference, PathReference) and mission.spray is not None  # planned so
     print(f"planned {args.out}: {mission.description}; {mission.duration:g} s, path "
           f"{mission.reference.length:.0f} m, bearing {plan.bearing_deg:.1f} deg, "
           f"field {mission.spray.area_m2:.0f} m^2")

@@ -194,7 +194,7 @@ def write_outputs(out: Path, result: RunResult, runner: LiveRunner, figures: boo
     return paths
 
 
-class _StderrNow(logging.StreamHandler):  # type: ignore[type-arg]
+class _StderrNow(logging.StreamHandler):
     """Writes to the *current* sys.stderr: under the rich status view that is its proxy, which
     prints above the live table instead of through it."""
 
@@ -276,8 +276,8 @@ def compare_response(mission: Mission, tlog: Path) -> list[str]:
                 if max(abs(g), abs(w)) > 0.01 and abs(g - w) > RESPONSE_TOLERANCE * max(abs(w), 1e-3):
                     warnings.append(f"vehicle {spec.number} axis {ax}: identified {key} = {g:.3f} s, "
                                     f"declared {w:.3f} s ({declared.name})")
-    for w in warnings:
-        print(f"warning: response differs from the declared one: {w}", file=sys.stderr)
+    for line in warnings:
+        print(f"warning: response differs from the declared one: {line}", file=sys.stderr)
     return warnings
 
 

@@ -60,7 +60,7 @@ def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | N
     from sitl_mock import MockSwarm
     from sitl_mock.process import MockProcess
 
-    kwargs: dict[str, object] = {"speedup": speedup, "telemetry_rate": mission.flight.rate}
+    kwargs: dict[str, Any] = {"speedup": speedup, "telemetry_rate": mission.flight.rate}
     if autopilot:
         kwargs["autopilot"] = autopilot
     if autopilot == "ardupilot":
@@ -68,7 +68,7 @@ def run_demo(mission: Mission, out: Path, speedup: float, *, duration: float | N
     kwargs.update(mock_options)
     # ArduCopter's default GUID_TIMEOUT (3 s) exceeds flight.max_stall (1 s), which `run` refuses:
     # the demo's vehicles are set as a user sets theirs
-    kwargs["params"] = {"GUID_TIMEOUT": 1.0, **(kwargs.get("params") or {})}  # type: ignore[dict-item]
+    kwargs["params"] = {"GUID_TIMEOUT": 1.0, **(kwargs.get("params") or {})}
     swarm: MockSwarm | MockProcess = (MockSwarm.from_mission(mission, **kwargs) if in_process
                                       else MockProcess(mission=mission, **kwargs))
     tlog = out / "run.tlog"

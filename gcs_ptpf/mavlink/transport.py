@@ -22,6 +22,7 @@ import contextlib
 import errno
 import math
 import os
+import select
 import socket
 import time
 from abc import ABC, abstractmethod
@@ -39,7 +40,10 @@ RECONNECT_INTERVAL = 1.0
 #: few seconds after the ground station is still reached)
 CONNECT_ATTEMPTS = 6
 CONNECT_DELAY = 1.0
-_WOULD_BLOCK = (errno.EAGAIN, errno.EWOULDBLOCK)
+#: s a connection attempt may take (the first blocks that long at most; a reconnection is
+#: given up after it and tried again RECONNECT_INTERVAL after its start)
+CONNECT_TIMEOUT = 3.0
+_IN_PROGRESS = (errno.EINPROGRESS, errno.EWOULDBLOCK, errno.EALREADY)
 
 
 class Transport(ABC):
@@ -188,33 +192,68 @@ class UdpOutTransport(Transport):
 
 class TcpTransport(Transport):
     """``tcp:HOST:PORT``: a client connection; a peer that went away is reconnected, one
-    immediate attempt, then at most every :data:`RECONNECT_INTERVAL` (never a sleep)."""
+    immediate attempt, then at most every :data:`RECONNECT_INTERVAL` (never a sleep).
+
+    Reconnections are non-blocking connects, completed by later reads: a blocking one to a
+    host that does not answer would hold the whole loop for the system's SYN timeout (minutes);
+    pymavlink's did. Only the first connection, at start-up, blocks (up to CONNECT_TIMEOUT)."""
 
     def __init__(self, spec: str, clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(clock)
         self.destination = _split_hostport(spec, "tcp")
         self.sock: socket.socket | None = None
+        self._pending: socket.socket | None = None  # a reconnection under way
         self._attempt_at = -math.inf
         for k in range(CONNECT_ATTEMPTS):
             try:
-                self._connect()
+                self._connect(blocking=True)
                 break
             except OSError:
                 if k == CONNECT_ATTEMPTS - 1:
                     raise
                 time.sleep(CONNECT_DELAY)
 
-    def _connect(self) -> None:
+    def _connect(self, blocking: bool = False) -> None:
+        """Connect (blocking: at start-up), or start connecting (see :meth:`_completed`)."""
         self._attempt_at = self.clock()
         s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         try:
-            s.connect(self.destination)
-            s.setblocking(False)
             s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if blocking:
+                s.settimeout(CONNECT_TIMEOUT)
+                s.connect(self.destination)
+            else:
+                s.setblocking(False)
+                err = s.connect_ex(self.destination)
+                if err in _IN_PROGRESS:
+                    self._pending = s
+                    return
+                if err:
+                    raise OSError(err, f"tcp {self.destination[0]}:{self.destination[1]}: {os.strerror(err)}")
+            s.setblocking(False)
         except BaseException:
             s.close()
             raise
         self.sock = s
+        self.generation += 1
+
+    def _completed(self) -> None:
+        """A pending reconnection: connected (it becomes the socket), still under way (nothing),
+        or failed / timed out (OSError; the next attempt after RECONNECT_INTERVAL)."""
+        p = self._pending
+        assert p is not None
+        _r, writable, _x = select.select([], [p], [], 0)
+        if not writable:
+            if self.clock() - self._attempt_at < CONNECT_TIMEOUT:
+                return
+            err = errno.ETIMEDOUT
+        else:
+            err = p.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+        self._pending = None
+        if err:
+            p.close()
+            raise OSError(err, f"tcp {self.destination[0]}:{self.destination[1]}: {os.strerror(err)}")
+        self.sock = p
         self.generation += 1
 
     def _drop(self) -> None:
@@ -227,9 +266,10 @@ class TcpTransport(Transport):
     def _ensure(self) -> socket.socket | None:
         """The connected socket, reconnecting if the interval allows (OSError if that fails)."""
         if self.sock is None:
-            if self.clock() - self._attempt_at < RECONNECT_INTERVAL:
-                return None
-            self._connect()
+            if self._pending is not None:
+                self._completed()
+            elif self.clock() - self._attempt_at >= RECONNECT_INTERVAL:
+                self._connect()
         return self.sock
 
     def fileno(self) -> int:
@@ -265,6 +305,9 @@ class TcpTransport(Transport):
 
     def close(self) -> None:
         self._drop()
+        if self._pending is not None:
+            self._pending.close()
+            self._pending = None
 
 
 class TcpInTransport(Transport):

@@ -107,8 +107,9 @@ def write_run_outputs(
         from gcs_ptpf.figures import save_all
 
         label = str(metrics.get("mission", "")) if title is None else title
-        sep = {k: float(metrics[k]) for k in ("separation", "vehicle_radius", "airborne_height")
-               if metrics.get(k) is not None}
+        sep: dict[str, Any] = {k: float(metrics[k]) for k in ("separation", "vehicle_radius",
+                                                            "airborne_height")
+                               if metrics.get(k) is not None}
         for path in save_all(trajectory, out, a_max=a_max, ablation=ablation, title=label, **sep):
             paths[path.stem] = path
     return paths

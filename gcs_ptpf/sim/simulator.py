@@ -27,7 +27,7 @@ from gcs_ptpf.core.filters import substep_count
 from gcs_ptpf.core.jit import ENABLED, backend, choose, fast
 from gcs_ptpf.core.law import FormationLaw, LawConfig
 from gcs_ptpf.core.setpoint import predictor_length, predictor_weights
-from gcs_ptpf.disturbance import PaperDisturbance
+from gcs_ptpf.disturbance import Disturbance, PaperDisturbance
 from gcs_ptpf.errors import MissionError
 from gcs_ptpf.metrics import MetricsAccumulator, separation_settings
 from gcs_ptpf.mission import Mission, assign_slots, random_spawn
@@ -242,8 +242,9 @@ def _run(
 
 def response_arrays(mission: Mission, P0: NDArray[np.float64], hc: float, hp: float,
                     acc: MetricsAccumulator, t_settle: float, a_law: float,
-                    ) -> tuple[tuple[NDArray, ...], NDArray[np.float64]]:
+                    ) -> tuple[Any, NDArray[np.float64]]:
     """The response plant's and the setpoint generator's arrays for :func:`run_ticks`.
+    (The first is the 19-tuple ``run_ticks`` declares, typed there: gcs_ptpf/sim/engine.py.)
 
     Vehicles start at rest at ``P0``; the reference (reference modes) starts on them.
     """
@@ -318,6 +319,7 @@ def simulate_batch(
         groups=np.repeat(np.arange(seeds, dtype=np.int64), n),  # the copies never meet
     )
     dist = mission.disturbance
+    disturbance: Disturbance
     if dist.kind == "paper":
         disturbance = PaperDisturbance(n * seeds, indices=np.tile(np.arange(1, n + 1.0), seeds),
                                        **dist.params)

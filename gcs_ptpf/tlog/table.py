@@ -63,9 +63,14 @@ class MessageTable:
 class LogTables(Protocol):
     """The part of a :class:`~gcs_ptpf.tlog.reader.TelemetryLog` a per-vehicle view reads."""
 
-    name: str
-    frames: Frames
-    gcs_sysids: Set[int]
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def frames(self) -> Frames: ...
+
+    @property
+    def gcs_sysids(self) -> Set[int]: ...
 
     @property
     def systems(self) -> list[int]: ...

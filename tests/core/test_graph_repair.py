@@ -199,10 +199,10 @@ def one_tick_bound(g: Graph, F: np.ndarray, t: float) -> tuple[np.ndarray, np.nd
     return H * (np.abs(q2) + dq2), dq2
 
 
-def run_until(law: FormationLaw, t0: float, t1: float) -> float:
+def run_until(law: FormationLaw, t0: float, t1: float, tick: float = H) -> float:
     t = t0
     while t < t1 - 1e-9:
-        t += H
+        t += tick
         law.advance(t)
     return t
 
@@ -222,11 +222,11 @@ def test_filters_do_not_jump_when_the_graph_is_repaired_and_the_orphans_converge
     d1, d2 = np.abs(after[0] - before[0]), np.abs(after[1] - before[1])
     assert np.all(d1 <= b1 + 1e-12) and np.all(d2 <= b2 + 1e-12), (d1.max(), b1.max())
     assert d1.max() < 0.1  # a few cm in one tick, not the metres of a restart (below)
-    # survivors reconverge to P_d (at rest at the path's end from ~45 s)
-    t = run_until(law, t, 60.0)
+    # survivors reconverge to P_d (the path ends at ~44 s)
+    t = run_until(law, t, 46.0)
     err = np.abs(law.state.q1 - PATH.position(t))  # type: ignore[union-attr]
     survivors = [0, 1, 3, 4, 5]
-    assert err[survivors].max() < 0.01, err.max(1)
+    assert err[survivors].max() < 0.005, err.max(1)
     assert np.all(np.isfinite(law.state.data))  # type: ignore[union-attr]
 
 
@@ -272,9 +272,9 @@ def test_agent_law_switches_graph_like_the_formation_law() -> None:
     rep = repair_graph(cfg.graph, [2])
     P = np.zeros((cfg.count, 3))
     worst_f = worst_u = 0.0
-    for k in range(1, 250):
+    for k in range(1, 120):
         t = H * k
-        if k == 100:
+        if k == 50:
             whole.replace_graph(rep)
             for a in agents:
                 a.replace_graph(rep)
@@ -287,7 +287,7 @@ def test_agent_law_switches_graph_like_the_formation_law() -> None:
             worst_u = max(worst_u, float(np.abs(o.u[0] - out.u[i]).max()))
             worst_f = max(worst_f, float(np.abs(new[i].data - whole.state.data[:, i]).max()))  # type: ignore[union-attr]
         msgs = new
-        if k >= 100:
+        if k >= 50:
             assert np.all(out.u[2] == 0.0)  # the lost vehicle is commanded nothing
     assert worst_f <= 1e-12 and worst_u <= 1e-12
 

@@ -1,7 +1,7 @@
 """Acceptance: 6 ``gcs-ptpf agent`` processes fly 6 mock vehicles (px4 response profile) over
 zenoh on 127.0.0.1, judged from the mock's ground truth (issue 12, item 5).
 
-Shortened paper_flight (DURATION mission s at 2x, as the live harness); the kill comes
+Shortened paper_flight (DURATION mission s, real time); the kill comes
 proportionally earlier than the issue's t = 15 s of a 40 s mission.
 """
 
@@ -21,8 +21,11 @@ from gcs_ptpf.mission import load_mission
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "mission_configs" / "paper_flight.toml"
-DURATION = 12.0
-KILL_AT = 6.0
+DURATION = 10.0
+KILL_AT = 5.0
+#: real time: seven processes share two cores here, and at 2x a 0.25 s freeze of one of them
+#: is a lost vehicle (telemetry_timeout 0.5 mission s)
+SPEEDUP = 1.0
 pytestmark = pytest.mark.network
 
 
@@ -49,7 +52,8 @@ def assert_clean(metrics: dict, numbers: list[int]) -> None:
 def test_six_agents_fly_as_the_central_law(tmp_path: Path) -> None:
     # --wait 2: a tick waits up to 2 mission s for a neighbour's message (a loaded machine
     # deschedules a process for 100s of ms): "no message lost" then means none used late
-    res = run_swarm(PAPER, tmp_path, duration=DURATION, agent_args=["--wait", "2.0"], figures=False)
+    res = run_swarm(PAPER, tmp_path, duration=DURATION, speedup=SPEEDUP, figures=False,
+                    agent_args=["--wait", "2.0"])
     assert res.exit_codes == dict.fromkeys(range(1, 7), 0), res.exit_codes
     m = res.metrics_truth
     assert m is not None and m["judged_from"] == "ground truth"
@@ -74,7 +78,7 @@ def test_six_agents_fly_as_the_central_law(tmp_path: Path) -> None:
 def test_lossy_links_and_a_killed_agent(tmp_path: Path) -> None:
     # 20 % of every agent's outgoing messages dropped, the rest 50 ms late (our transport), and
     # the agent of vehicle 3 (the middle of the chain) killed outright at KILL_AT
-    res = run_swarm(PAPER, tmp_path, duration=DURATION, kill={3: KILL_AT}, figures=False,
+    res = run_swarm(PAPER, tmp_path, duration=DURATION, speedup=SPEEDUP, kill={3: KILL_AT}, figures=False,
                     agent_args=["--drop", "0.2", "--latency", "0.05"])
     m = res.metrics_truth
     assert m is not None

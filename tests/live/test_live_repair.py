@@ -30,7 +30,7 @@ def test_vehicle_lost_mid_chain_is_repaired_in_the_same_tick_and_the_others_hold
     f = fly(mission, hooks=[(AT, lambda r: r.mock.silence(SILENCED))])  # type: ignore[attr-defined]
     m = f.truth
     runner: ProbeRunner = f.runner
-    assert m["stop_reason"] == "mission complete"
+    assert m["stop_reason"] == "mission complete", m["vehicles_out"]
     out = m["vehicles_out"]
     assert [o["vehicle"] for o in out] == [SILENCED + 1], out
     lost_at = out[0]["t"]

@@ -155,8 +155,8 @@ def test_tcp_reconnects_once_at_once_then_at_most_every_interval_without_blockin
             t.write(b"lost")
         assert time.monotonic() - t0 < 0.5
         clock.t += tr.RECONNECT_INTERVAL
-        with pytest.raises(OSError):  # tried again, refused again
-            t.read()
+        with pytest.raises(OSError):  # tried again (a non-blocking connect), refused again
+            _wait(lambda: t.read() is not None, "not tried again")
     finally:
         t.close()
         server.close()

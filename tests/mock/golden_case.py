@@ -28,8 +28,7 @@ def run_case() -> dict[str, np.ndarray]:
     """Fly the seeded case; (samples, 6, 3) positions, velocities, accelerations and times."""
     sys.path.insert(0, str(HERE.parents[1]))
     from gcs_ptpf.plant import PlantParams
-    from sitl_mock import MockSwarm
-    from sitl_mock import wire
+    from sitl_mock import MockSwarm, wire
 
     spawn = [[0, 0, 0], [3, 0, 0], [6, 0, 0], [9, 0, 4.0], [12, 0, 0], [15, 0, 6.0]]
     swarm = MockSwarm(

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
-from mock_gcs import Gcs, offboard_airborne, wall_wait
+from mock_gcs import Gcs, offboard_airborne
 
 from gcs_ptpf.disturbance import GustDisturbance, PaperDisturbance
 from gcs_ptpf.frames import Geodetic
@@ -109,16 +108,27 @@ def test_return_to_launch(make_swarm) -> None:
     assert p[2] == 0.0 and np.linalg.norm(p[:2] - s.spawn[0, :2]) < 0.35  # back home
 
 
-@pytest.mark.network
-@pytest.mark.timeout(60)
-def test_speedup_runs_simulated_time_faster(make_swarm) -> None:
-    s = make_swarm(1, speedup=50.0).start()
-    t0 = time.monotonic()
-    # 10 simulated seconds take 0.2 s of wall time at x50 (10 s at x1): a generous bound that a
-    # machine freeze cannot break (a freeze makes the mock slip, which it reports, not fail)
-    assert wall_wait(lambda: s.sim_time >= 10.0, timeout=5.0)
-    s.stop()
-    assert s.sim_time / (time.monotonic() - t0) > 2.0  # simulated time ran faster than the wall
+@pytest.mark.parametrize(("speedup", "expected"), [(50.0, 5.0), (1.0, 0.1)])
+def test_speedup_runs_simulated_time_faster(make_swarm, monkeypatch, speedup: float,
+                                            expected: float) -> None:
+    """The loop's pacing: 0.1 s of (fake) wall time is 0.1 s x speedup of simulated time, in
+    whole physics steps (speedup 1 is the negative control). A fake clock, so the machine's
+    load cannot decide it (the real-time behaviour is measured by benchmarks/bench_mock.py)."""
+    import types
+
+    import sitl_mock.swarm as swarm_mod
+
+    wall = [1000.0]
+    monkeypatch.setattr(swarm_mod, "time", types.SimpleNamespace(perf_counter=lambda: wall[0]))
+    s = make_swarm(1, speedup=speedup)
+    s._reanchor()
+    wall[0] += 0.1
+    for _ in range(1000):  # each call advances at most MAX_BATCH of simulated time
+        s._step_to_now()
+        if s.lag < s.h:
+            break
+    assert s.sim_time == pytest.approx(expected, abs=1e-9)
+    assert s.slips == 0
 
 
 def test_air_start_hovers_in_hold(make_swarm) -> None:

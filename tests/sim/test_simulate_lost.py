@@ -89,3 +89,16 @@ def test_lose_flag_errors_name_the_flag(text: str, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         parse_loss(text, 6)
     assert parse_loss("3@15", 6) == VehicleLoss(2, 15.0)
+
+
+def test_losing_every_vehicle_commands_none_and_judges_none_after() -> None:
+    mission = load_mission(FLIGHT)
+    res = simulate(mission, lose=[VehicleLoss(i, 1.0) for i in range(6)], duration=2.0)
+    tr = res.trajectory
+    assert tr is not None
+    k = int(np.searchsorted(tr.t, 1.0))
+    assert np.all(tr.u[k + 1 :] == 0.0) and np.abs(tr.u[: k - 1]).max() > 0.1
+    m = res.metrics
+    assert [v["samples"] for v in m["vehicles"]] == [50] * 6
+    assert not any(e["kind"] == "graph_repair" for e in m["events"])  # nothing left to repair
+    assert [o["vehicle"] for o in m["vehicles_out"]] == [1, 2, 3, 4, 5, 6]
