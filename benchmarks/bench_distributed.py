@@ -6,9 +6,8 @@ N mock vehicles (one child process, real time, 1x):
 - ``swarm``: ``gcs-ptpf swarm`` (N ``gcs-ptpf agent`` processes over zenoh on 127.0.0.1):
   missed ticks over all agents' ticks; zenoh one-way latency between agent processes (filter
   messages, the receiver's wall clock minus the sender's at publishing; per link p50 and p99, then
-  the median of the p50s and the largest p99); per-agent CPU (process time over the agent's
-  whole life / its wall time from mission start to stop, median and max over agents: it includes
-  start-up, so it is an upper bound of the flight's);
+  the median of the p50s and the largest p99); per-agent CPU (its process time over its flight
+  loop / that loop's wall time, in cores; median and max over agents);
 - ``central``: one ``LiveRunner`` flying all N (``gcs-ptpf demo``'s path): missed ticks, the
   tick's p50/p99 (the loop's own work per tick) and its process CPU over the run.
 
@@ -61,7 +60,8 @@ def variant(n: int, folder: Path) -> Path:
 def swarm_row(path: Path, out: Path, duration: float) -> dict[str, float]:
     from gcs_ptpf.agent.swarm import run_swarm
 
-    res = run_swarm(path, out, mock=True, speedup=1.0, duration=duration, figures=False)
+    res = run_swarm(path, out, mock=True, speedup=1.0, duration=duration, figures=False,
+                    timeout=600.0)
     ticks = missed = 0
     p50s, p99s, cpu = [], [], []
     for r in res.reports:
@@ -73,8 +73,8 @@ def swarm_row(path: Path, out: Path, duration: float) -> dict[str, float]:
             if ln["kind"] == "filter" and lat.get("count"):
                 p50s.append(lat["p50"])
                 p99s.append(lat["p99"])
-        if r.get("cpu_s") and r.get("flight_wall_s"):
-            cpu.append(r["cpu_s"] / r["flight_wall_s"])
+        if r.get("flight_cpu"):
+            cpu.append(r["flight_cpu"][0] / r["flight_cpu"][1])
     return {"missed_pct": 100.0 * missed / max(ticks, 1), "lat_p50": float(np.median(p50s)),
             "lat_p99": float(max(p99s)), "cpu_med": float(np.median(cpu)) if cpu else float("nan"),
             "cpu_max": float(max(cpu)) if cpu else float("nan"), "load": os.getloadavg()[0]}
@@ -85,10 +85,25 @@ def central_row(path: Path, out: Path, duration: float) -> dict[str, float]:
     from gcs_ptpf.mission import load_mission
 
     mission = load_mission(path)
-    c0, w0 = time.process_time(), time.monotonic()
-    res = run_demo(mission, out, 1.0, duration=duration, figures=False, status="none",
-                   response=mission.vehicles.response[0].name)
-    cpu = (time.process_time() - c0) / (time.monotonic() - w0)
+    import gcs_ptpf.live.runner as live
+
+    spent: list[float] = []
+    fly = live.LiveRunner.fly
+
+    def timed_fly(self: live.LiveRunner) -> object:  # the flight loop alone, as for the agents
+        c0, w0 = time.process_time(), time.monotonic()
+        try:
+            return fly(self)
+        finally:
+            spent.extend([time.process_time() - c0, time.monotonic() - w0])
+
+    live.LiveRunner.fly = timed_fly  # type: ignore[method-assign]
+    try:
+        res = run_demo(mission, out, 1.0, duration=duration, figures=False, status="none",
+                       response=mission.vehicles.response[0].name)
+    finally:
+        live.LiveRunner.fly = fly  # type: ignore[method-assign]
+    cpu = spent[0] / spent[1]
     m = res.metrics
     ticks = m["ticks"] + m["missed_ticks"]
     tick = m["tick_ms"]

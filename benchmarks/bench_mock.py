@@ -254,6 +254,47 @@ def run_one(n: int, cfg: Config, warmup: float, window: float) -> dict:
     return r
 
 
+def cpu_per_sim_second(n: int, cfg: Config, seconds: float = 3.0) -> dict:
+    """The mock's CPU per simulated second, measured without the wall clock: the swarm runs in
+    this process, synchronously (``MockSwarm.advance``), fed the same setpoint stream over
+    loopback UDP between advances, its telemetry received and dropped by one socket per
+    vehicle. Only the mock's own ``advance`` calls are timed (``time.process_time``), so the
+    figure is what one core must give the mock for real time (< 100 %: it can), and a loaded
+    machine changes it much less than the real-time run's pass/fail (CPU time, not a deadline;
+    cache and hyper-thread contention still count)."""
+    from sitl_mock import MockSwarm
+
+    swarm = MockSwarm(n, physics_rate=cfg.physics_rate, telemetry_rate=cfg.telemetry_rate,
+                      stream_rates=LEAN if cfg.streams == "lean" else None)
+    # the swarm's free port ranges are contiguous (sitl_mock.links.free_port_base)
+    gen = LoadGenerator(n, swarm.listen_port(0), swarm.send_port(0))
+    feed = gen.send_all
+    try:
+        feed(lambda i: gen.setpoint(i, (0.0, 0.0, 0.0)))
+        swarm.advance(0.1)
+        feed(lambda i: gen.command(i, 400, 1))
+        swarm.advance(0.02)
+        feed(lambda i: gen.command(i, 176, 1, 6))
+        swarm.advance(0.02)
+        dt = 1.0 / cfg.setpoint_rate
+        cpu = 0.0
+        k0 = round(0.5 / dt)  # half a second of warm-up, then the measured window
+        for k in range(k0 + round(seconds / dt)):
+            a = accel_at(k * dt)
+            feed(lambda i, a=a: gen.setpoint(i, a))
+            c0 = time.process_time()
+            swarm.advance(dt)
+            if k >= k0:
+                cpu += time.process_time() - c0
+            gen.poll(0.0)
+        accepted = sum(v.counters.setpoints.get("accepted", 0) for v in swarm.vehicles)
+        return {"n": n, "cpu_frac": cpu / seconds, "offboard":
+                sum(v.mode == "OFFBOARD" for v in swarm.vehicles), "accepted": accepted}
+    finally:
+        gen.close()
+        swarm.close()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--config", action="append", choices=sorted(CONFIGS),
@@ -262,9 +303,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lean", action="store_true",
                    help="LOCAL_POSITION_NED + HEARTBEAT + EXTENDED_SYS_STATE only")
     p.add_argument("--quick", action="store_true", help="3 s warm-up, 6 s window")
+    p.add_argument("--cpu", action="store_true",
+                   help="instead: the mock's CPU per simulated second, in this process, no "
+                        "wall clock (see cpu_per_sim_second)")
     args = p.parse_args(argv)
     _soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    if args.cpu:
+        return cpu_main(args)
     warmup, window = (3.0, 6.0) if args.quick else (4.0, 10.0)
     sweeps = {"A": [25, 50, 100, 200, 300, 400, 500], "B": [250, 500, 1000, 1500, 2000, 2500],
               "B50": [100, 250, 500, 750, 1000], "C": [250, 500, 1000]}
@@ -304,6 +350,25 @@ def main(argv: list[str] | None = None) -> int:
                 break
         print(f"# {cfg.name}: largest count served in real time: {best}; load average now "
               f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
+    return 0
+
+
+def cpu_main(args: argparse.Namespace) -> int:
+    import sitl_mock
+
+    print(f"# sitl_mock CPU per simulated second, {datetime.date.today().isoformat()}, "
+          f"machine: {machine()}")
+    print(f"# sitl_mock: {Path(sitl_mock.__file__).parent}")
+    print("| config | vehicles | mock CPU per simulated s (one core) | offboard | load average |")
+    print("|---|---:|---:|---:|---|")
+    for key in args.config or ["A", "C"]:
+        cfg = CONFIGS[key]
+        counts = [int(c) for c in args.counts.split(",")] if args.counts else [250, 500, 1000]
+        for n in counts:
+            r = cpu_per_sim_second(n, cfg, 2.0 if args.quick else 3.0)
+            load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+            print(f"| {key} | {n} | {r['cpu_frac'] * 100:.0f} % | {r['offboard']} | {load} |",
+                  flush=True)
     return 0
 
 

@@ -33,7 +33,7 @@ STARTUP = re.compile(rf"^start-up {NUM} s before the first tick \(Python \+ impo
 RATE = re.compile(r"^rate (\d+(?:\.\d+)?)x real time: .* in (\d+\.\d+) s of ticks", re.M)
 OUTPUTS = re.compile(rf"^outputs: .* written in {NUM} s", re.M)
 #: packages whose import time the second table shows (absent: not imported by simulate)
-PACKAGES = ("numpy", "numba", "llvmlite", "scipy", "rich", "tomllib", "matplotlib", "shapely",
+PACKAGES = ("numpy", "numba", "scipy", "rich", "tomllib", "matplotlib", "shapely",
             "pymavlink", "zenoh", "gcs_ptpf.mission", "gcs_ptpf.metrics", "gcs_ptpf.sim.simulator")
 #: what `simulate` imports before its first tick
 SIMULATE_MODULES = "gcs_ptpf.cli, gcs_ptpf.sim.command, gcs_ptpf.sim.simulator"
@@ -54,7 +54,7 @@ def run_simulate(mission: str, figures: bool, out: Path) -> dict[str, float]:
         raise SystemExit(f"{' '.join(argv)}: no start-up / rate / outputs line in:\n{p.stdout[:3000]}")
     total, imports, mis, setup, first = (float(x) for x in s.groups())
     return {"whole": whole, "startup": total, "imports": imports, "mission": mis, "setup": setup,
-            "first": first, "rate": float(r.group(1)), "ticks": float(r.group(2)),
+            "first": first, "rate": r.group(1), "ticks": float(r.group(2)),
             "outputs": float(o.group(1))}
 
 
@@ -81,8 +81,7 @@ def main() -> int:
     args = ap.parse_args()
     from machine import machine
 
-    print(f"# simulate as a user runs it, {time.strftime('%Y-%m-%d %H:%M')}, {machine()}, "
-          f"load average {os.getloadavg()[0]:.1f}\n")
+    print(f"# simulate as a user runs it, {time.strftime('%Y-%m-%d')}, {machine()}\n")
     print("| `gcs-ptpf simulate` | whole process (s) | start-up (s) | Python + imports (s) "
           "| first call (s) | rate (x real time) | outputs (s) |")
     print("|---|---:|---:|---:|---:|---:|---:|")
@@ -94,13 +93,15 @@ def main() -> int:
             r = run_simulate(mission, figures, Path(tmp) / mission)
             label = f"{mission}.toml" + ("" if figures else " --no-figures")
             print(f"| {label} | {r['whole']:.2f} | {r['startup']:.2f} | {r['imports']:.2f} | "
-                  f"{r['first']:.2f} | {r['rate']:.0f} | {r['outputs']:.2f} |", flush=True)
+                  f"{r['first']:.2f} | {r['rate']} | {r['outputs']:.2f} |", flush=True)
     total, packages = import_times()
     print(f"\n| `python -X importtime -c 'import {SIMULATE_MODULES}'` | ms (cumulative) |")
     print("|---|---:|")
     print(f"| all of simulate's modules | {total:.0f} |")
+    later = {"numba": "not imported here: with the first compiled twin (in the first call)",
+             "rich": "not imported here: when the command runs (before the ticks)"}
     for name, ms in packages.items():
-        print(f"| {name} | {'not imported' if ms is None else f'{ms:.0f}'} |")
+        print(f"| {name} | {later.get(name, 'not imported') if ms is None else f'{ms:.0f}'} |")
     return 0
 
 

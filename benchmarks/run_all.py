@@ -5,8 +5,9 @@
     .venv/bin/python benchmarks/run_all.py --list             # the benchmarks and their commands
     .venv/bin/python benchmarks/run_all.py --out out/bench.md # the report also in a file
 
-The benchmarks run one after another, round-robin (run 1 of each, then run 2 of each, ...), so a
-change in the machine's load spreads over all of them instead of spoiling one. Each script
+numba's cache is compiled first (``python -m gcs_ptpf.core.warmup``, untimed; ``--no-warmup``
+skips it). The benchmarks run one after another, round-robin (run 1 of each, then run 2 of
+each, ...), so a change in the machine's load spreads over all of them instead of spoiling one. Each script
 prints markdown tables; the report prints each table once with every number replaced by
 ``median (min-max)`` over the runs (the value alone when all runs agree), under the exact
 command that printed it, the date, the machine and the load average (1 min) seen before and
@@ -179,7 +180,9 @@ def report(results: list[Result], started: str, runs: int, quick: bool = False) 
             + (" (a loaded machine: these figures are not quiet ones)." if max(loads) > 1.5 else "."),
             f"Command: `{' '.join(['.venv/bin/python', 'benchmarks/run_all.py', *sys.argv[1:]])}`"
             + (" (--quick: short settings, a check of the tooling, not figures to quote)"
-               if quick else ""),
+               if quick else "")
+            + "".join(f"; {k}={os.environ[k]}" for k in ("GCS_PTPF_JIT", "GCS_PTPF_JIT_MAX_N",
+                                                          "NUMBA_OPT") if k in os.environ),
             ""]
     body = []
     for r in results:
@@ -208,6 +211,8 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--only", help="comma-separated benchmark names (default: all)")
     ap.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    ap.add_argument("--no-warmup", action="store_true",
+                    help="do not compile numba's cache first (a cold cache then times compilation)")
     ap.add_argument("--quick", action="store_true",
                     help="short settings: checks the tooling, its figures are not the README's")
     ap.add_argument("--out", type=Path, help="also write the report here")
@@ -227,6 +232,12 @@ def main() -> int:
         print("run_all.py: error: --runs must be >= 1", file=sys.stderr)
         return 2
     started = time.strftime("%Y-%m-%d %H:%M", time.gmtime())
+    if not args.no_warmup:
+        # numba's cache is keyed on the kernels' source: compile once here, untimed, so that no
+        # run's first call is a compilation (a cold cache costs minutes)
+        print("warming up numba's cache (python -m gcs_ptpf.core.warmup) ...", file=sys.stderr,
+              flush=True)
+        subprocess.run([PY, "-m", "gcs_ptpf.core.warmup"], cwd=ROOT, check=False)
     results = [Result(b) for b in BENCHES if b.name in chosen]
     for k in range(args.runs):
         for r in results:

@@ -105,14 +105,14 @@ def _plan(traj: Trajectory) -> _Plan:
         band = False
     else:
         # evenly spaced vehicles plus the ones a reader wants to see: the worst on each measure
-        idx = {int(i) for i in np.linspace(0, n - 1, 5).round()}
+        shown = {int(i) for i in np.linspace(0, n - 1, 5).round()}
         if traj.t.size:
-            idx.add(int(np.argmax(_finite(np.abs(traj.xi1)).max(axis=(0, 2)))))
-            idx.add(int(np.argmax(_finite(np.abs(traj.xi2)).max(axis=(0, 2)))))
+            shown.add(int(np.argmax(_finite(np.abs(traj.xi1)).max(axis=(0, 2)))))
+            shown.add(int(np.argmax(_finite(np.abs(traj.xi2)).max(axis=(0, 2)))))
             if traj.radii.size:
                 clearance = _distances(traj) - traj.radii[None, None, :]
-                idx.add(int(np.argmin(_finite(clearance, fill=np.inf).min(axis=(0, 2)))))
-        idx = sorted(idx)
+                shown.add(int(np.argmin(_finite(clearance, fill=np.inf).min(axis=(0, 2)))))
+        idx = sorted(shown)
         band = True
     cmap = mpl.colormaps["tab10" if len(idx) <= 10 else "tab20"]
     colours = tuple(cmap(k % cmap.N) for k in range(len(idx)))
@@ -434,14 +434,15 @@ def top_view(traj: Trajectory, *, snapshots: int = 5, title: str = "") -> Figure
         ax.scatter(ob[-1, 0], ob[-1, 1], color=c, marker="X", s=40)
         db = _finite(d[:, :, b], np.inf)
         if np.isfinite(db).any():
-            k, i = np.unravel_index(int(np.argmin(db)), db.shape)
-            centre = exact.obstacles[k, b, :2]
+            k, i = (int(x) for x in np.unravel_index(int(np.argmin(db)), db.shape))
+            centre = (float(exact.obstacles[k, b, 0]), float(exact.obstacles[k, b, 1]))
             R = float(exact.radii[b])
             ax.add_patch(Circle(centre, R, color=c, alpha=0.35, lw=0))
             if exact.dis_saf > 0:
                 ax.add_patch(Circle(centre, R + exact.dis_saf, fill=False, ec=c, ls="--", lw=1.0))
             ax.plot(*exact.P[k, i, :2], marker="*", color=c, ms=9, mec="black", mew=0.5)
-            ax.annotate(f"UAV {_numbers(exact)[i]}, {db[k, i]:.2f} m", exact.P[k, i, :2],
+            ax.annotate(f"UAV {_numbers(exact)[i]}, {db[k, i]:.2f} m",
+                        (float(exact.P[k, i, 0]), float(exact.P[k, i, 1])),
                         xytext=(6, -10), textcoords="offset points", fontsize=7, color=c)
         kind = "cylinder" if _heights(exact)[b] > 0 else "obstacle"
         extra.append((_line({"color": c, "ls": ":", "lw": 1.8, "marker": "X"}),
@@ -552,7 +553,7 @@ def obstacle_distances(traj: Trajectory, *, title: str = "") -> Figure:
         ax.set_ylim(max(lo * 0.6, 1e-3), hi * 1.6)
         ax.set_ylabel("distance (m)")
         if finite.size:
-            k, i = np.unravel_index(int(np.argmin(_finite(db, np.inf))), db.shape)
+            k, i = (int(x) for x in np.unravel_index(int(np.argmin(_finite(db, np.inf))), db.shape))
             who = f"UAV {_numbers(tr)[i]} at t = {tr.t[k]:.1f} s"
             ax.set_title(f"obstacle {b + 1} (R = {R:.2f} m): min distance {db[k, i]:.2f} m, {who}",
                          fontsize=10)

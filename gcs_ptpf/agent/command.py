@@ -197,7 +197,9 @@ def write_agent_report(path: Path, runner: Any, result: RunResult | None) -> Non
               "stop_reason": runner.stop_reason, "events": runner.events,
               "distributed": runner.stepper.report(), "time": time.time(),
               # this process's CPU so far, and the wall s from the mission's start to its stop
-              "cpu_s": time.process_time(), "flight_wall_s": _flight_wall(runner.events)}
+              "cpu_s": time.process_time(), "flight_wall_s": _flight_wall(runner.events),
+              # CPU s and wall s of the flight loop alone (from the agreed start to the end)
+              "flight_cpu": runner.flight_cpu}
     if result is not None:
         report["metrics"] = {k: result.metrics.get(k) for k in (
             "ticks", "missed_ticks", "stop_reason", "exit_code", "vehicles_out", "links",

@@ -80,6 +80,7 @@ class AgentRunner(LiveRunner):
         self.stepper = DistributedLaw(mission.law, index, bus, self.keys, spec, self.h,
                                       self.opt.speedup, event=self._law_event)
         self.start_clock: float | None = None
+        self.flight_cpu: tuple[float, float] | None = None  # (CPU s, wall s) of fly()
         self.record = (TickRecord(record, self.number, mission.obstacles.count, self.h)
                        if record is not None else None)
 
@@ -106,6 +107,14 @@ class AgentRunner(LiveRunner):
             self.event("initial_check_skipped", started=round(started, 3))
             return
         super().check_initial()
+
+    def fly(self) -> Any:
+        # this process's CPU over the flight alone (the benchmark's per-agent cost)
+        c0, w0 = time.process_time(), time.monotonic()
+        try:
+            return super().fly()
+        finally:
+            self.flight_cpu = (time.process_time() - c0, time.monotonic() - w0)
 
     def warm_up(self) -> None:
         # the agent's own kernels (one-agent filter advance and command) before take-off too:
@@ -167,7 +176,7 @@ class AgentRunner(LiveRunner):
             s.advance(time.monotonic(), self.clock.now())
         self.pump(self.h / self.opt.speedup)
 
-    def _dispatch(self, law: Any, t: float, *args: Any, **kwargs: Any) -> Any:
+    def _dispatch(self, law: Any, t: float, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
         res = super()._dispatch(law, t, *args, **kwargs)
         if self.record is not None:
             out, P, Q, _used, _arr = res

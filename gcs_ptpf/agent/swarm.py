@@ -102,6 +102,18 @@ def _table(agents: list[Agent]) -> str:
     return "\n".join(rows)
 
 
+def _stop_all(agents: list[Agent]) -> None:
+    for a in agents:
+        if a.proc.poll() is None:
+            a.proc.send_signal(signal.SIGINT)
+    for a in agents:
+        try:
+            a.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            a.proc.kill()
+            a.proc.wait(timeout=5)
+
+
 def run_swarm(mission_path: Path, out: Path, *, mock: bool = True, speedup: float = 2.0,
               duration: float | None = None, endpoints: dict[int, str] | None = None,
               agent_args: list[str] | None = None, kill: dict[int, float] | None = None,
@@ -201,10 +213,10 @@ def run_swarm(mission_path: Path, out: Path, *, mock: bool = True, speedup: floa
                             folder.mkdir(parents=True, exist_ok=True)
                             log = open(folder / "agent.log", "w", encoding="utf-8")  # noqa: SIM115
                             stack.callback(log.close)
-                            r = Agent(a.number, subprocess.Popen(cmd, stdout=subprocess.PIPE,
-                                                                 stderr=log, text=True, env=env), folder)
-                            threading.Thread(target=_reader, args=(r,), daemon=True).start()
-                            rejoined.append(r)
+                            again = Agent(a.number, subprocess.Popen(
+                                cmd, stdout=subprocess.PIPE, stderr=log, text=True, env=env), folder)
+                            threading.Thread(target=_reader, args=(again,), daemon=True).start()
+                            rejoined.append(again)
                 if pending_kill:
                     for a in agents:
                         t = a.status.get("t")
@@ -216,15 +228,12 @@ def run_swarm(mission_path: Path, out: Path, *, mock: bool = True, speedup: floa
                     last_table = time.monotonic()
                     print(_table(agents), flush=True)
                 time.sleep(0.02)
-        except (KeyboardInterrupt, StartupError):
-            for a in agents + rejoined:
-                if a.proc.poll() is None:
-                    a.proc.send_signal(signal.SIGINT)
-            for a in agents + rejoined:
-                try:
-                    a.proc.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    a.proc.kill()
+        except KeyboardInterrupt:
+            # Ctrl-C: every agent stops its vehicle (as `run` does on SIGINT) and writes its
+            # report; the flight so far is merged below (exit 130, "signal SIGINT")
+            _stop_all(agents + rejoined)
+        except StartupError:
+            _stop_all(agents + rejoined)
             raise
         finally:
             stop_truth.set()

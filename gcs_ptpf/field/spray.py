@@ -35,6 +35,7 @@ holes = [[[x, y], ...], ...]  # obstacles / no-spray zones
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -186,7 +187,7 @@ class SprayDriver:
         self.count = count
         self.sent = 0
 
-    def update(self, links: list[CommandLink], positions: ArrayLike,
+    def update(self, links: Sequence[CommandLink], positions: ArrayLike,
                active: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
         """``active`` (N,): vehicles out of the loop (lost, on hold) are switched off."""
         now = spray_state(self.spec, positions)
@@ -199,7 +200,7 @@ class SprayDriver:
         self.state = now.copy()
         return now
 
-    def stop(self, links: list[CommandLink]) -> None:
+    def stop(self, links: Sequence[CommandLink]) -> None:
         for link in links:
             link.send_command(*spray_params(self.spec, False))
             self.sent += 1

@@ -20,22 +20,27 @@ One thread, one ``selectors`` loop over every vehicle's link. Phases:
 Every message received and sent goes to the two-way .tlog; a sidecar ``<log>.json`` records what
 the replay needs to reproduce every setpoint (the resolved frames, the tick rate, widened
 envelopes).
+
+This module runs the phases; the parts live apart: the tick grid and its phase lock
+(:mod:`~gcs_ptpf.live.tick_grid`), one tick's answers and the setpoints sent
+(:mod:`~gcs_ptpf.live.dispatch`), who stays in the loop (:mod:`~gcs_ptpf.live.supervision`), the
+metrics' late fold (:mod:`~gcs_ptpf.live.judge`), ADS-B traffic as obstacles
+(:mod:`~gcs_ptpf.live.adsb`), and what the flight leaves (:mod:`~gcs_ptpf.live.outputs`: the
+result, the sidecar, the exit status). Their public names stay importable from here.
 """
 
 from __future__ import annotations
 
 import contextlib
 import gc
-import json
 import logging
 import math
-import os
 import selectors
 import signal
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,23 +50,54 @@ from numpy.typing import NDArray
 from gcs_ptpf.autopilots import HandshakeFailedError, by_name, for_heartbeat, lookup_name
 from gcs_ptpf.autopilots import autopilot_name as autopilot_name
 from gcs_ptpf.autopilots import registered as registered_autopilots
-from gcs_ptpf.core.controller import ControlTerms
 from gcs_ptpf.core.envelope import Envelope
 from gcs_ptpf.core.law import FormationLaw, LawOutput, Obstacles
 from gcs_ptpf.core.repair import graph_record, repair_graph
 from gcs_ptpf.core.topology import TopologyError
 from gcs_ptpf.errors import StartupError
-from gcs_ptpf.frames import Geodetic, VehicleFrames, enu_from_geodetic
+from gcs_ptpf.frames import VehicleFrames
+from gcs_ptpf.live.adsb import (
+    ADSB_ALTITUDE_PRESSURE_QNH,
+    ADSB_BARO_MARGIN,
+    ADSB_VALID_ALTITUDE,
+    ADSB_VALID_COORDS,
+    ADSB_VALID_HEADING,
+    ADSB_VALID_VELOCITY,
+    ADSB_VERTICAL_VELOCITY_VALID,
+    adsb_obstacle,
+    with_adsb,
+)
 from gcs_ptpf.live.clock import VehicleClock, WallClock
+from gcs_ptpf.live.dispatch import F32_MAX, TickAnswers, send_setpoints
+from gcs_ptpf.live.judge import Judge
 from gcs_ptpf.live.latest import LatestStates
+from gcs_ptpf.live.outputs import (
+    EXIT_ALL_OUT,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_STARTUP,
+    EXIT_TERMINATED,
+    EXIT_VEHICLES_LOST,
+    RunResult,
+    _percentiles,
+    accumulator,
+    atomic_write_text,
+    exit_code,
+    percentiles,
+    record_tick,
+    run_result,
+    write_sidecar,
+)
 from gcs_ptpf.live.params import ParamSession, apply_params, restore_params
 from gcs_ptpf.live.session import VehicleSession
 from gcs_ptpf.live.setpoint import SetpointShaper
+from gcs_ptpf.live.supervision import VehicleHealth, leave_loop, stall_problem, vehicle_faults
+from gcs_ptpf.live.tick_grid import GATHER, PHASE_STEP, PHASE_TARGET, TickGrid
 from gcs_ptpf.mavlink.autopilot import MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION, MSG_LOCAL_POSITION_NED
 from gcs_ptpf.mavlink.link import LocalState, VehicleLink
-from gcs_ptpf.metrics import MetricsAccumulator, separation_settings
+from gcs_ptpf.metrics import MetricsAccumulator
 from gcs_ptpf.mission import Mission, initial_error_summary
-from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
+from gcs_ptpf.trajectory import TrajectoryRecorder
 
 log = logging.getLogger("gcs_ptpf.live")
 #: start-up and stop progress lines (connecting, EKF origins, handshake, stop); INFO, so silent
@@ -70,19 +106,12 @@ progress = logging.getLogger("gcs_ptpf.live.progress")
 
 #: s (wall) between reads of every link whatever the selector says (see LiveRunner.pump)
 SWEEP = 0.05
-#: where in a tick's interval (close - h, close] its samples should arrive (periods before close)
-PHASE_TARGET = 0.5
-#: at most this many periods of grid shift per tick (mission time within 2 % of the clock's rate)
-PHASE_STEP = 0.02
 #: wall s to get the PARAM_VALUE answers
 PARAM_TIMEOUT = 5.0
 #: wall s between two "vehicle N: waiting for ..." lines while the vehicles get ready
 PROGRESS_EVERY = 5.0
 #: up to this many vehicles, progress says "connected" / "stopped" per vehicle (else a count)
 PROGRESS_PER_VEHICLE = 12
-#: wall s a tick waits, after a vehicle's sample, for others arriving with it (latency bound)
-GATHER = 0.001
-F32_MAX = float(np.finfo(np.float32).max)
 
 TruthSource = Callable[[], tuple[float, NDArray[np.float64], NDArray[np.float64]]]
 
@@ -103,28 +132,6 @@ class RunOptions:
     stop_timeout: float = 10.0  # wall seconds to get every vehicle into its stop mode
     install_signal_handlers: bool = True
     stop_event: threading.Event | None = None
-
-
-@dataclass
-class VehicleHealth:
-    active: bool = True
-    reason: str = ""
-    lost_at: float | None = None  # mission s of the tick it left the loop
-    position: list[float] | None = None  # mission-frame ENU position it was last known at
-    last_sample_t: float | None = None  # mission s of its last telemetry sample then
-
-
-@dataclass
-class RunResult:
-    metrics: dict[str, Any]
-    metrics_truth: dict[str, Any] | None
-    trajectory: Trajectory | None
-    truth_trajectory: Trajectory | None
-    events: list[dict[str, Any]]
-    ticks: int
-    missed_ticks: int
-    tlog_path: Path | None
-    tick_stats: dict[str, Any] = field(default_factory=dict)
 
 
 class LiveRunner:
@@ -184,8 +191,7 @@ class LiveRunner:
         self.graph_history: list[dict[str, Any]] = [graph_record(0.0, mission.law.graph)]
         self._last_hb = -math.inf
         self._gc_frozen = False
-        self._phase = 0.0  # mission s: the tick grid's offset, locked to the telemetry
-        self._phase_locked = False
+        self.tick_grid = TickGrid(self.h)  # when each tick closes, locked to the telemetry
         self.tick_times: list[float] = []
         self.group_counts: list[int] = []  # per tick: groups of vehicles answered together
         self.latencies: list[float] = []
@@ -347,16 +353,9 @@ class LiveRunner:
             name = names[0]
             value = link.param(name)
             self.event("stall_params", link.index + 1, **{n: link.param(n) for n in names})
-            if value is None:
-                hint = ("; its frames are signed and it refuses our unsigned requests: give "
-                        "flight.signing_key or --signing-key" if link.saw_signed else
-                        " (flight.max_stall = inf flies unchecked)")
-                problems.append(f"{who}: no PARAM_VALUE for {name} within {PARAM_TIMEOUT:g} s, so "
-                                f"its offboard-loss stall cannot be bounded{hint}")
-            elif not value <= max_stall:
-                problems.append(f"{who}: {name} = {value:g} s exceeds flight.max_stall = {max_stall:g} s "
-                                f"(it would fly its last command that long if the ground station stalled); "
-                                f"set {name} <= {max_stall:g} on the vehicle or raise flight.max_stall")
+            problem = stall_problem(who, name, value, max_stall, PARAM_TIMEOUT, link.saw_signed)
+            if problem is not None:
+                problems.append(problem)
         if problems:
             raise StartupError("; ".join(problems))
 
@@ -544,23 +543,22 @@ class LiveRunner:
         fence_lo, fence_hi = m.flight.geofence_min, m.flight.geofence_max
         seen = np.zeros(n, dtype=np.int64)
         timeout = m.flight.telemetry_timeout
-        judge = _Judge(acc, acc_truth, self.health, timeout + 2 * self.h)
+        judge = Judge(acc, acc_truth, self.health, timeout + 2 * self.h)
         while not self.stopped():
             t_k = k * self.h
             if t_k > duration + 1e-9:
                 self.request_stop("mission complete")
                 break
             # Tick t_k answers the samples that arrive in (close - h, close], close = t_k plus the
-            # grid's phase (``_phase``, locked to the telemetry, see _lock_phase): each vehicle at
+            # grid's phase (locked to the telemetry, see TickGrid.lock): each vehicle at
             # once, as its sample comes in; at ``close`` the silent ones on their last state.
-            close = t0 + self._phase + t_k
-            now_m = self.clock.now()
-            late = math.floor((now_m - close) / self.h + 1e-9)
+            close = self.tick_grid.close(t0, t_k)
+            late = self.tick_grid.ticks_behind(self.clock.now(), close)
             if late >= 1:  # fell behind (a stall): skip to the current tick rather than fly late
                 missed += late
                 k += late
                 t_k = k * self.h
-                close = t0 + self._phase + t_k
+                close = self.tick_grid.close(t0, t_k)
                 if t_k > duration + 1e-9:
                     self.request_stop("mission complete")
                     break
@@ -571,23 +569,7 @@ class LiveRunner:
             if self.stopped() and not arrivals:
                 break
             self._lock_phase(self._phase_error(close, arrivals))
-            obs = obstacles.at(t_k) if obstacles.count else None
-            P_d = m.reference.position(t_k)
-            o_pos = obs.position if obs is not None else None
-            # Judged: the vehicles still in the loop after this tick's supervision; one that
-            # left it (lost, fenced, on hold) is never scored on its frozen or abandoned state,
-            # nor over the blind window between its last sample and its loss (see _Judge).
-            judged = self._active.copy()
-            args_t = None
-            self._record(rec, t_k, P, Q, out, P_d, obs)
-            if acc_truth is not None and rec_truth is not None and self.opt.truth is not None:
-                _tt, Pt, Qt = self.opt.truth()
-                args_t = (t_k, Pt, Qt, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
-                          o_pos, out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
-                self._record(rec_truth, t_k, Pt, Qt, out, P_d, obs)
-            judge.add(t_k, judged, (t_k, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
-                                    o_pos, out.avoid_active, out.saturated, out.nonfinite,
-                                    out.raw_norm), args_t)
+            judged = self._judge_tick(judge, rec, rec_truth, t_k, P, Q, out)
             ticks += 1
             if not judged.any():
                 # Nothing left to fly: the flight ends now (a mission "completed" on stale
@@ -600,6 +582,30 @@ class LiveRunner:
             k += 1
         judge.flush()
         return acc, acc_truth, rec, rec_truth, ticks, missed
+
+    def _judge_tick(self, judge: Judge, rec: TrajectoryRecorder, rec_truth: TrajectoryRecorder | None,
+                    t_k: float, P: NDArray, Q: NDArray, out: LawOutput) -> NDArray[np.bool_]:
+        """Record tick ``t_k`` (states ``P``, ``Q``; the law's output) and hand it to the judge,
+        from telemetry and, against mock vehicles, from ground truth; returns the vehicles
+        judged: those still in the loop after this tick's supervision. One that left it (lost,
+        fenced, on hold) is never scored on its frozen or abandoned state, nor over the blind
+        window between its last sample and its loss (see :class:`Judge`)."""
+        obstacles = self.mission.obstacles
+        obs = obstacles.at(t_k) if obstacles.count else None
+        P_d = self.mission.reference.position(t_k)
+        o_pos = obs.position if obs is not None else None
+        judged = self._active.copy()
+        args_t = None
+        self._record(rec, t_k, P, Q, out, P_d, obs)
+        if judge.acc_truth is not None and rec_truth is not None and self.opt.truth is not None:
+            _tt, Pt, Qt = self.opt.truth()
+            args_t = (t_k, Pt, Qt, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
+                      o_pos, out.avoid_active, out.saturated, out.nonfinite, out.raw_norm)
+            self._record(rec_truth, t_k, Pt, Qt, out, P_d, obs)
+        judge.add(t_k, judged, (t_k, P, Q, out.q1, out.terms.v, out.rho1, out.rho2, P_d, out.u,
+                                o_pos, out.avoid_active, out.saturated, out.nonfinite,
+                                out.raw_norm), args_t)
+        return judged
 
     # --- the two hooks a distributed agent (gcs_ptpf.agent.runner) replaces -------------
 
@@ -644,19 +650,8 @@ class LiveRunner:
         arrivals: list[float] = []
         obs = obstacles.at(t_k) if obstacles.count else None
         obs = self._with_adsb(obs, t_k)
-        m = 0 if obs is None else obs.count
-        P = np.zeros((n, 3))
-        Q = np.zeros((n, 3))
-        u = np.zeros((n, 3))
-        terms = np.zeros((7, n, 3))
-        u_av = np.zeros((n, 3))
-        act = np.zeros((n, m), dtype=bool)
-        nonf = np.zeros(n, dtype=bool)
-        sat = np.zeros(n, dtype=bool)
-        norm = np.zeros(n)
-        q1 = law.state.data[0].copy()  # type: ignore[union-attr]
-        q2 = law.state.data[1].copy()  # type: ignore[union-attr]
-        rho1 = rho2 = None
+        ans = TickAnswers(n, 0 if obs is None else obs.count,
+                          law.state.data[0].copy(), law.state.data[1].copy())  # type: ignore[union-attr]
         served = np.zeros(n, dtype=bool)
         used = seen.copy()
         tbl = self.latest
@@ -680,22 +675,9 @@ class LiveRunner:
                 seq, received = tbl.seq[rows], tbl.received[rows]
                 arrivals.extend(received[seq > seen[rows]].tolist())
                 used[rows] = seq
-                Pr, Qr, age = self.states(rows, until=close)
-                c1 = time.perf_counter()
-                PL, QL = self.shaper.law_state(rows, Pr, Qr)
-                o = law.command_rows(t_k, rows, PL, QL, obs)
-                setp = self.shaper.commit(rows, o.u)
-                core += time.perf_counter() - c1
-                P[rows], Q[rows], u[rows], u_av[rows] = Pr, Qr, setp[2], o.u_avoid
-                terms[:, rows] = o.terms.data
-                act[rows], nonf[rows] = o.avoid_active, o.nonfinite
-                sat[rows], norm[rows] = o.saturated, o.raw_norm
-                rho1, rho2 = o.rho1, o.rho2
-                self._supervise(t_k, rows, Pr, age, o.nonfinite, timeout, lo, hi)
-                self._send(t_k, rows, setp)
-                sent = time.monotonic()
+                core += self._answer(law, t_k, close, rows, obs, ans, timeout, lo, hi)
                 ok = (seq > 0) & self._active[rows]  # this sample's arrival -> its setpoint
-                self.latencies.extend((sent - received[ok]).tolist())
+                self.latencies.extend((time.monotonic() - received[ok]).tolist())
                 served[rows] = True
                 busy += time.perf_counter() - w0
                 groups += 1
@@ -709,11 +691,7 @@ class LiveRunner:
         if rest.size:
             Pr, Qr, _age = self.states(rest)
             o = law.command_rows(t_k, rest, Pr, Qr, obs)
-            P[rest], Q[rest], u[rest], u_av[rest] = Pr, Qr, o.u, o.u_avoid
-            terms[:, rest] = o.terms.data
-            act[rest], nonf[rest] = o.avoid_active, o.nonfinite
-            sat[rest], norm[rest] = o.saturated, o.raw_norm
-            rho1, rho2 = o.rho1, o.rho2
+            ans.fill(rest, Pr, Qr, o, o.u)
         now = time.monotonic()
         for i, hl in enumerate(self.health):
             if not hl.active:
@@ -721,108 +699,61 @@ class LiveRunner:
         self.core_times.append(core)
         self.tick_times.append(busy)
         self.group_counts.append(groups)
-        assert rho1 is not None and rho2 is not None
-        out = LawOutput(t_k, u, ControlTerms(terms), rho1, rho2, q1, q2, u_av, act, nonf, sat, norm)
-        return out, P, Q, used, arrivals
+        return ans.output(t_k), ans.P, ans.Q, used, arrivals
+
+    def _answer(self, law: FormationLaw, t_k: float, close: float, rows: NDArray[np.int64],
+                obs: Obstacles | None, ans: TickAnswers, timeout: float, lo: NDArray, hi: NDArray
+                ) -> float:
+        """Answer the vehicles ``rows`` of tick ``t_k`` together: their states, the law, the
+        supervision, one setpoint each; returns the seconds spent in the control core."""
+        Pr, Qr, age = self.states(rows, until=close)
+        c1 = time.perf_counter()
+        PL, QL = self.shaper.law_state(rows, Pr, Qr)
+        o = law.command_rows(t_k, rows, PL, QL, obs)
+        setp = self.shaper.commit(rows, o.u)
+        core = time.perf_counter() - c1
+        ans.fill(rows, Pr, Qr, o, setp[2])
+        self._supervise(t_k, rows, Pr, age, o.nonfinite, timeout, lo, hi)
+        self._send(t_k, rows, setp)
+        return core
 
     def _phase_error(self, close: float, arrivals: list[float]) -> float | None:
-        """Where this tick's samples arrived (their median), against the middle of its interval
-        ``(close - h, close]`` (mission s): the grid should put the boundaries between ticks
-        as far as possible from the samples, so that jitter never splits one tick's samples."""
-        if not arrivals:
-            return None
+        """This tick's phase error (:meth:`TickGrid.error`), mission s; None without samples."""
         now_w = time.monotonic()
-        arrived = self.clock.now() - (now_w - float(np.median(arrivals))) * self.opt.speedup
-        return arrived - (close - PHASE_TARGET * self.h)
+        return self.tick_grid.error(close, arrivals, self.clock.now(), now_w, self.opt.speedup)
 
     def _lock_phase(self, err: float | None) -> None:
-        """Move the tick grid towards the telemetry's phase: a tick's samples should arrive in the
-        middle of its interval, PHASE_TARGET periods before it closes.
+        """Move the tick grid towards the telemetry's phase (:meth:`TickGrid.lock`)."""
+        self.tick_grid.lock(err)
 
-        The phase of the vehicles' sampling against the ground station's grid is arbitrary (and
-        drifts with their clocks). With a boundary between two ticks right where the samples
-        arrive, jitter would send some of a tick's samples to the next tick (their vehicles are
-        then answered on the previous sample at the close). The first tick puts the grid on the
-        telemetry's phase; every later tick moves it by a tenth of its phase error, at most
-        PHASE_STEP periods: mission time never runs more than that fraction faster or slower
-        than the clock, and a lone late sample barely moves it."""
-        if err is None:
-            return
-        if not self._phase_locked:
-            self._phase += err
-            self._phase_locked = True
-            return
-        step = PHASE_STEP * self.h
-        self._phase += min(step, max(-step, 0.1 * err))
+    @property
+    def _phase(self) -> float:
+        """The tick grid's shift, mission s (read by tests and by the agent runner)."""
+        return self.tick_grid.phase
+
+    @_phase.setter
+    def _phase(self, value: float) -> None:
+        self.tick_grid.phase = value
 
     def _accumulator(self) -> MetricsAccumulator:
-        law = self.mission.law
-        return MetricsAccumulator(
-            law.delta, law.gamma, law.position_envelope.rho_inf, law.position_envelope.settling_time,
-            self.mission.obstacles.radius, a_max=law.controller.a_max,
-            vehicle_numbers=[s.number for s in self.mission.vehicles.specs],
-            **separation_settings(self.mission))
+        return accumulator(self.mission)
 
     def _record(self, rec: TrajectoryRecorder, t: float, P: NDArray, Q: NDArray, out: LawOutput,
                 P_d: NDArray, obs: Obstacles | None) -> None:
-        m = self.mission.obstacles.count
-        # xi of the states recorded (15), as the metrics judge them: in the reference setpoint
-        # modes the law's own xi (out.terms) is the reference's, not the vehicle's
-        law = self.mission.law
-        xi1 = (P - out.q1 - law.delta) / out.rho1
-        xi2 = (Q - out.terms.v - law.gamma) / out.rho2
-        rec.append(t, P=P, Q=Q, u=out.u, q1=out.q1, v=out.terms.v, xi1=xi1,
-                   xi2=xi2, u_avoid=out.u_avoid, rho1=out.rho1, rho2=out.rho2, P_d=P_d,
-                   obstacles=obs.position[:m] if obs is not None else np.zeros((m, 3)),
-                   avoid_active=out.avoid_active[:, :m])
+        record_tick(rec, self.mission, t, P, Q, out, P_d, obs)
 
     def _with_adsb(self, obs: Obstacles | None, t: float) -> Obstacles | None:
-        """The mission's obstacles plus the aircraft the vehicles report (ADSB_VEHICLE), each
-        from its newest report; a report older than ``flight.adsb_timeout`` (its age here plus
-        its own ``tslc``) is dropped for good; invalid ones are never used (:func:`adsb_obstacle`)."""
-        fl = self.mission.flight
-        if not fl.adsb_obstacles:
-            return obs
-        now = time.monotonic()
-        newest: dict[int, tuple[float, Any]] = {}
-        for link in self.links:
-            for icao, (when, msg) in list(link.adsb.items()):
-                age = (now - when) * self.opt.speedup
-                if age + float(getattr(msg, "tslc", 0) or 0) > fl.adsb_timeout:
-                    del link.adsb[icao]  # stale: forgotten, not kept forever
-                    continue
-                if icao not in newest or when > newest[icao][0]:
-                    newest[icao] = (when, msg)
-        pos, vel, rad = [], [], []
-        for _when, msg in newest.values():
-            o = adsb_obstacle(msg, self.mission.origin, fl.adsb_radius)
-            if o is not None:
-                pos.append(o[0])
-                vel.append(o[1])
-                rad.append(o[2])
-        if not pos:
-            return obs
-        r = np.array(rad)
-        if obs is None:
-            return Obstacles(np.array(pos), np.array(vel), r)
-        return obs.with_spheres(pos, vel, r)  # keeps the mission's cylinders cylinders
+        """The mission's obstacles plus the aircraft the vehicles report (:func:`with_adsb`)."""
+        return with_adsb(obs, self.links, self.mission, self.opt.speedup)
 
     def _supervise(self, t: float, rows: NDArray[np.int64], P: NDArray, age: NDArray,
                    nonfinite: NDArray, timeout: float, lo: NDArray, hi: NDArray) -> None:
-        """Telemetry age, geofence and a finite command, for the vehicles ``rows`` (states P)."""
-        fence = np.less(P, lo).any(axis=1) | np.greater(P, hi).any(axis=1)
-        suspect = (age > timeout) | fence | nonfinite
-        for r in np.flatnonzero(suspect).tolist():  # the checks, vectorised; the reasons per vehicle
+        """Telemetry age, geofence and a finite command, for the vehicles ``rows`` (states P):
+        a vehicle that fails one leaves the loop (:func:`vehicle_faults`), and is stopped."""
+        for r, reason in vehicle_faults(P, age, nonfinite, timeout, lo, hi):
             i = int(rows[r])
-            hl = self.health[i]
-            if not hl.active:
+            if not self.health[i].active:
                 continue
-            if age[r] > timeout:
-                reason = f"telemetry lost ({age[r]:.2f} s old > {timeout:g} s)"
-            elif fence[r]:
-                reason = f"left the geofence at {np.round(P[r], 2).tolist()}"
-            else:
-                reason = "non-finite command"
             self._deactivate(i, reason, t, P[r], float(age[r]))
             self.event("vehicle_out", i + 1, t=round(t, 3), reason=reason,
                        position=self.health[i].position)
@@ -831,11 +762,7 @@ class LiveRunner:
     def _deactivate(self, i: int, reason: str, t: float, position: NDArray | None = None,
                     age: float = 0.0) -> None:
         """Vehicle ``i`` leaves the loop (its health and the loop's mask, together)."""
-        hl = self.health[i]
-        hl.active, hl.reason, hl.lost_at = False, reason, t
-        if position is not None:
-            hl.position = [round(float(x), 3) if math.isfinite(x) else None for x in position]
-        hl.last_sample_t = round(t - age, 3) if math.isfinite(age) else None
+        leave_loop(self.health[i], reason, t, position, age)
         self._active[i] = False
         self._repair_graph(t)
 
@@ -858,31 +785,9 @@ class LiveRunner:
         self.graph_history.append(graph_record(t, rep.graph))
 
     def _send(self, t: float, rows: NDArray[np.int64], setp: NDArray) -> None:
-        """One setpoint to each still-active vehicle of ``rows``: ``setp`` (3, k, 3) = position,
-        velocity, acceleration in mission ENU; the mission's setpoint mode says which are sent."""
+        """One setpoint to each still-active vehicle of ``rows`` (:func:`send_setpoints`)."""
         assert self.frames is not None
-        ms = round(t * 1000.0)
-        ned = self.frames.rows_vector_to_local(rows, setp[2])
-        if self.shaper.mode == 0:
-            # finite and representable as float32 on the wire (|x| <= FLT_MAX; NaN fails too)
-            finite = (np.abs(ned) <= F32_MAX).all(axis=1).tolist()
-            values = ned.tolist()  # Python floats, once for the batch
-            for r, i in enumerate(rows.tolist()):
-                if self.health[i].active and finite[r]:
-                    ax, ay, az = values[r]
-                    self.links[i].send_accel_setpoint(ms, (ax, ay, az))
-            return
-        pos = self.frames.rows_position_to_local(rows, setp[0])
-        vel = self.frames.rows_vector_to_local(rows, setp[1])
-        allv = np.concatenate([pos, vel, ned], axis=1)
-        finite = (np.abs(allv) <= F32_MAX).all(axis=1).tolist()
-        values = allv.tolist()
-        mask = self.shaper.type_mask
-        for r, i in enumerate(rows.tolist()):
-            if self.health[i].active and finite[r]:
-                x = values[r]
-                self.links[i].send_setpoint(ms, mask, (x[0], x[1], x[2]), (x[3], x[4], x[5]),
-                                            (x[6], x[7], x[8]))
+        send_setpoints(self.links, self.health, self.frames, self.shaper, t, rows, setp)
 
     def _mark_start(self, t0: float) -> None:
         self.event("mission_start", clock=round(t0, 6), rate=self.rate)
@@ -988,40 +893,7 @@ class LiveRunner:
     def _result(self, acc: MetricsAccumulator, acc_t: MetricsAccumulator | None,
                 rec: TrajectoryRecorder, rec_t: TrajectoryRecorder | None, ticks: int,
                 missed: int) -> RunResult:
-        law = self.mission.law
-        numbers = [s.number for s in self.mission.vehicles.specs]
-        args = (law.delta, self.mission.obstacles.radius,
-                law.avoidance.dis_saf if law.avoidance else 0.0, law.position_envelope.settling_time,
-                numbers)
-        completed = self._active.copy()  # in the loop to the end
-        metrics = acc.result(completed)
-        n, done = len(self.links), int(completed.sum())
-        code = exit_code(self.stop_reason, done, n)
-        extra = {
-            "mission": self.mission.name, "rate": self.rate, "ticks": ticks, "missed_ticks": missed,
-            "stop_reason": self.stop_reason, "exit_code": code,
-            "vehicles_completed": done, "vehicle_count": n,
-            # the lost ones apart: when (mission s), why, where (mission ENU, last known)
-            "vehicles_out": [{"vehicle": i + 1, "reason": h.reason, "t": h.lost_at,
-                              "position": h.position, "last_sample_t": h.last_sample_t}
-                             for i, h in enumerate(self.health) if not h.active],
-            "links": [link.counters.as_dict() for link in self.links],
-            "tick_ms": _percentiles(self.tick_times), "core_ms": _percentiles(self.core_times),
-            "latency_ms": _percentiles(self.latencies),
-            "graph": self.graph_history,
-        }
-        metrics.update(extra, judged_from="telemetry")
-        verdict = {"vehicles_completed": f"{done} of {n} vehicles completed",
-                   "all_vehicles_completed": done == n}
-        metrics["verdict"].update(verdict)
-        mt = None
-        if acc_t is not None:
-            mt = acc_t.result(completed)
-            mt.update(extra, judged_from="ground truth")
-            mt["verdict"].update(verdict)
-        return RunResult(metrics, mt, rec.finish(*args), rec_t.finish(*args) if rec_t else None,
-                         self.events, ticks, missed, self.opt.tlog_path,
-                         {"tick": extra["tick_ms"], "core": extra["core_ms"], "latency": extra["latency_ms"]})
+        return run_result(self, acc, acc_t, rec, rec_t, ticks, missed)
 
     def sidecar(self) -> dict[str, Any]:
         """What a replay needs beyond the .tlog to reproduce every setpoint."""
@@ -1040,140 +912,14 @@ class LiveRunner:
         }
 
 
-class _Judge:
-    """The metrics' samples, folded in ``delay`` mission seconds late.
+_Judge = Judge  # the old private name
 
-    A vehicle whose telemetry stops is reported lost ``telemetry_timeout`` after its last
-    sample; until then the loop flew it on that frozen state. Judging it over that window would
-    score a position nobody measured (telemetry) or a vehicle flying blind on its last command
-    (truth). Samples wait here ``delay`` (> the timeout) before they are folded in; when a
-    vehicle leaves the loop, the waiting samples after its last telemetry drop it."""
-
-    def __init__(self, acc: MetricsAccumulator, acc_truth: MetricsAccumulator | None,
-                 health: list[VehicleHealth], delay: float) -> None:
-        self.acc, self.acc_truth, self.health, self.delay = acc, acc_truth, health, delay
-        self.pending: list[tuple[float, NDArray[np.bool_], tuple[Any, ...], tuple[Any, ...] | None]] = []
-        self.was_active = np.array([h.active for h in health])
-
-    def add(self, t: float, active: NDArray[np.bool_], args: tuple[Any, ...],
-            args_truth: tuple[Any, ...] | None) -> None:
-        gone = np.flatnonzero(self.was_active & ~active)
-        for i in gone.tolist():
-            last = self.health[i].last_sample_t
-            for tp, mask, _a, _b in self.pending:
-                if last is None or tp > last:
-                    mask[i] = False
-        self.was_active = active.copy()
-        self.pending.append((t, active, args, args_truth))
-        while self.pending and self.pending[0][0] < t - self.delay:
-            self._fold(self.pending.pop(0))
-
-    def flush(self) -> None:
-        while self.pending:
-            self._fold(self.pending.pop(0))
-
-    def _fold(self, item: tuple[float, NDArray[np.bool_], tuple[Any, ...], tuple[Any, ...] | None]) -> None:
-        _t, mask, args, args_truth = item
-        self.acc.update(*args, active=mask)
-        if self.acc_truth is not None and args_truth is not None:
-            self.acc_truth.update(*args_truth, active=mask)
-
-
-# autopilot_name (MAV_AUTOPILOT value as "MAV_AUTOPILOT_GENERIC (0)"): gcs_ptpf.autopilots, re-exported
-
-
-#: ADSB_VEHICLE flags (MAVLink common.xml ADSB_FLAGS)
-ADSB_VALID_COORDS, ADSB_VALID_ALTITUDE, ADSB_VALID_HEADING, ADSB_VALID_VELOCITY = 1, 2, 4, 8
-ADSB_VERTICAL_VELOCITY_VALID = 128
-#: ADSB_ALTITUDE_TYPE_PRESSURE_QNH: a barometric altitude on the local QNH; against the
-#: mission's GNSS altitudes it is off by the QNH error (~8 m per hPa): the obstacle's radius
-#: grows by this margin
-ADSB_ALTITUDE_PRESSURE_QNH = 0
-ADSB_BARO_MARGIN = 15.0
-
-
-def adsb_obstacle(msg: Any, origin: Any, radius: float
-                  ) -> tuple[list[float], list[float], float] | None:
-    """(position, velocity) in the mission ENU frame and the radius of one ADSB_VEHICLE report,
-    or None if it cannot be placed.
-
-    As PX4 (AdsbConflict) and ArduPilot (AP_Avoidance) read it: no valid coordinates or no
-    valid altitude, no obstacle; heading and horizontal speed only if both are flagged valid
-    (else 0); ``ver_velocity`` (cm/s, positive *up*) only if VERTICAL_VELOCITY_VALID (else 0);
-    ``altitude`` (mm above mean sea level) from GNSS as it is, a QNH pressure altitude with
-    ADSB_BARO_MARGIN more radius."""
-    try:
-        flags = int(msg.flags)
-        if not (flags & ADSB_VALID_COORDS and flags & ADSB_VALID_ALTITUDE):
-            return None
-        g = Geodetic(msg.lat * 1e-7, msg.lon * 1e-7, msg.altitude * 1e-3)
-        p = [float(x) for x in enu_from_geodetic(g.lat, g.lon, g.alt, origin)]
-        ve = vn = vu = 0.0
-        if flags & ADSB_VALID_HEADING and flags & ADSB_VALID_VELOCITY:
-            hd = math.radians(msg.heading * 1e-2)  # cdeg from true north, clockwise
-            sp = msg.hor_velocity * 1e-2
-            ve, vn = sp * math.sin(hd), sp * math.cos(hd)
-        if flags & ADSB_VERTICAL_VELOCITY_VALID:
-            vu = msg.ver_velocity * 1e-2  # positive up: ENU's up
-        r = radius + (ADSB_BARO_MARGIN if int(msg.altitude_type) == ADSB_ALTITUDE_PRESSURE_QNH else 0.0)
-    except (ValueError, TypeError, AttributeError, OverflowError):
-        return None
-    v = [ve, vn, vu]
-    if not all(map(math.isfinite, p + v)):
-        return None
-    return p, v, r
-
-
-#: ``gcs-ptpf run``'s exit status (README, "What it does on every fault")
-EXIT_OK = 0  # mission complete, every vehicle in the loop to the end
-EXIT_STARTUP = 2  # refused to start (bad input, no heartbeat, handshake refused ...)
-EXIT_VEHICLES_LOST = 3  # flown to its end, some vehicles lost on the way
-EXIT_ALL_OUT = 4  # every vehicle left the loop: the flight ended there
-EXIT_INTERRUPTED = 130  # stopped by the operator before the end (Ctrl-C, a stop event): 128 + SIGINT
-EXIT_TERMINATED = 143  # stopped by SIGTERM before the end: 128 + SIGTERM
-
-
-def exit_code(stop_reason: str | None, completed: int, count: int) -> int:
-    """The exit status of a flight that ran: 0 only for a completed mission with every vehicle
-    to the end; 4 all vehicles out; 130 / 143 stopped by the operator (Ctrl-C or a stop event /
-    SIGTERM: after the same clean stop, but the mission was not completed); 3 completed with some
-    vehicles lost."""
-    if stop_reason == "all vehicles out" or (count and completed == 0):
-        return EXIT_ALL_OUT
-    if stop_reason == "signal SIGTERM":
-        return EXIT_TERMINATED
-    if stop_reason is not None and stop_reason != "mission complete":
-        return EXIT_INTERRUPTED  # signal SIGINT, "stop requested" (stop event, request_stop())
-    if completed < count:
-        return EXIT_VEHICLES_LOST
-    return EXIT_OK
-
-
-def _percentiles(samples: list[float]) -> dict[str, float | int]:
-    if not samples:
-        return {"count": 0}
-    a = np.asarray(samples) * 1e3
-    return {"count": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
-
-
-def write_sidecar(runner: LiveRunner, path: Path) -> None:
-    """The replay sidecar, replaced atomically (a reader never sees half a file; a run killed
-    while it is written leaves the previous one)."""
-    atomic_write_text(path, json.dumps(runner.sidecar(), indent=1, default=str) + "\n")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file next to ``path``, fsync it, and rename it over ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
+#: what other modules and tests import from here (the parts moved to their own modules)
+__all__ = [
+    "ADSB_ALTITUDE_PRESSURE_QNH", "ADSB_BARO_MARGIN", "ADSB_VALID_ALTITUDE", "ADSB_VALID_COORDS",
+    "ADSB_VALID_HEADING", "ADSB_VALID_VELOCITY", "ADSB_VERTICAL_VELOCITY_VALID", "EXIT_ALL_OUT",
+    "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_STARTUP", "EXIT_TERMINATED", "EXIT_VEHICLES_LOST", "F32_MAX",
+    "GATHER", "PHASE_STEP", "PHASE_TARGET", "LiveRunner", "RunOptions", "RunResult", "TickGrid",
+    "VehicleHealth", "_Judge", "_percentiles", "adsb_obstacle", "atomic_write_text", "autopilot_name",
+    "exit_code", "percentiles", "write_sidecar",
+]

@@ -185,3 +185,28 @@ def test_check_finds_the_room_round_each_pole() -> None:
     obs = mission.obstacles
     fat = replace(mission, obstacles=replace(obs, radius=np.where(obs.kind == CYLINDER, 1.5, obs.radius)))
     assert not all(f.ok for f in cylinder_room(fat))
+
+
+def test_figures_draw_a_cylinder_and_measure_to_its_axis() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from gcs_ptpf import figures
+    from gcs_ptpf.trajectory import Trajectory
+
+    k, n = 20, 1
+    t = np.arange(k) * 0.1
+    P = np.zeros((k, n, 3))
+    P[:, 0, 0] = 1.0  # 1 m beside the pole's axis, climbing from 1 m to 9 m (above its 5 m top)
+    P[:, 0, 2] = np.linspace(1.0, 9.0, k)
+    z3 = np.zeros((k, n, 3))
+    traj = Trajectory(t=t, P=P, Q=z3, u=z3, q1=z3, v=z3, xi1=z3, xi2=z3, u_avoid=z3,
+                      rho1=np.ones((k, 3)), rho2=np.ones((k, 3)), P_d=np.zeros((k, 3)),
+                      obstacles=np.zeros((k, 1, 3)), avoid_active=np.zeros((k, n, 1), dtype=bool),
+                      delta=np.zeros((n, 3)), radii=np.array([0.3]), obstacle_heights=np.array([5.0]))
+    d = figures._compute_distances(traj)[:, 0, 0]
+    np.testing.assert_allclose(d, np.hypot(1.0, np.maximum(P[:, 0, 2] - 5.0, 0.0)), rtol=1e-12)
+    fig = figures.tracks_3d(traj)
+    assert any("cylinder 1" in tx.get_text() for lg in fig.legends for tx in lg.get_texts())
+    assert any("cylinder 1" in tx.get_text() for lg in figures.top_view(traj).legends
+               for tx in lg.get_texts())

@@ -148,12 +148,12 @@ def test_tcp_reconnects_once_at_once_then_at_most_every_interval_without_blockin
         with pytest.raises(OSError):
             _wait(lambda: t.read() is not None, "never refused")
         assert t.fileno() == -1
-        # ... then nothing tried (nor blocking) until RECONNECT_INTERVAL has passed
-        t0 = time.monotonic()
+        # ... then nothing tried (so nothing to block on) until RECONNECT_INTERVAL has passed
+        attempted = t._attempt_at
         assert all(t.read() is None for _ in range(100))
         with pytest.raises(OSError):
             t.write(b"lost")
-        assert time.monotonic() - t0 < 0.5
+        assert t._attempt_at == attempted and t._pending is None
         clock.t += tr.RECONNECT_INTERVAL
         with pytest.raises(OSError):  # tried again (a non-blocking connect), refused again
             _wait(lambda: t.read() is not None, "not tried again")

@@ -25,6 +25,8 @@ OUTPUTS = re.compile(rf"^outputs: files \(no figures\) written in {NUM} s \(excl
 
 def test_simulate_prints_startup_rate_and_outputs_apart(tmp_path: Path,
                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    if process_age() is None:
+        pytest.skip("no /proc/self/stat here: the start-up line has no process start")
     out = tmp_path / "run"
     assert main(["simulate", str(FLIGHT), "--out", str(out), "--duration", "0.5", "--no-figures"]) == 0
     stdout = capsys.readouterr().out
