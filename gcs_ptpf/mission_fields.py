@@ -276,10 +276,18 @@ def doc_rows(text: str) -> dict[str, str]:
     A row's first cell names keys (``a.b``, then ``c`` for ``a.c``; in ``x / y`` the key is
     ``x`` and ``y`` its alternative, documented in the same row, not checked); its second cell
     gives one default per key, or one for all. Rows naming a table (``[[vehicle]]``,
-    ``[spray]``) are the tables' own docs, not keys."""
+    ``[spray]``) are the tables' own docs, not keys. Only the table headed
+    ``| section.key | default | meaning |`` is read (the doc may hold other tables)."""
     out: dict[str, str] = {}
+    in_table = False
     for n, line in enumerate(text.splitlines(), 1):
-        m = _ROW.match(line.strip())
+        row = line.strip()
+        if row.replace(" ", "").startswith("|section.key|default|"):
+            in_table = True
+            continue
+        if not row.startswith("|"):
+            in_table = False
+        m = _ROW.match(row) if in_table else None
         if not m:
             continue
         keys_cell = m["keys"].replace("`", "").strip()

@@ -103,8 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="LOCAL_POSITION_NED rate, Hz")
     g.add_argument("--rate", action="append", default=[], metavar="MESSAGE=HZ",
                    help="default rate of another stream, e.g. ATTITUDE=50 (0 = off)")
-    g.add_argument("--a-max", type=float, help="acceleration limit, m/s^2 (default 10)")
-    g.add_argument("--lag", type=float, help="first-order acceleration lag, s (default 0)")
+    g.add_argument("--a-max", type=float,
+                   help=f"acceleration limit, m/s^2 (default {IdealLimits.a_max:g})")
+    g.add_argument("--lag", type=float,
+                   help=f"first-order acceleration lag, s (default {IdealLimits.lag:g})")
     g.add_argument("--response", action="append", default=[], metavar="[I:]PROFILE",
                    help="vehicle response: px4, ardupilot, ideal or a profile TOML file "
                         "(default: the autopilot each vehicle plays; --a-max/--lag act on ideal)")

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -54,7 +55,7 @@ class GraphRepair:
     def changed(self) -> bool:
         return bool(self.added or self.removed or self.pinned)
 
-    def event(self) -> dict[str, object]:
+    def event(self) -> dict[str, Any]:
         """The log record (event ``graph_repair``), vehicles 1-based as in mission files; an edge
         is ``{"from": j, "to": i}`` ("to" hears "from"), an added one with its weight a_ij."""
         g = self.graph

@@ -64,7 +64,7 @@ def send_setpoints(links: list[VehicleLink], health: list[VehicleHealth], frames
     ned = frames.rows_vector_to_local(rows, setp[2])
     if shaper.mode == 0:
         # finite and representable as float32 on the wire (|x| <= FLT_MAX; NaN fails too)
-        finite = (np.abs(ned) <= F32_MAX).all(axis=1).tolist()
+        finite = np.asarray((np.abs(ned) <= F32_MAX).all(axis=1)).tolist()
         values = ned.tolist()  # Python floats, once for the batch
         for r, i in enumerate(rows.tolist()):
             if health[i].active and finite[r]:

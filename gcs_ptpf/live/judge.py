@@ -7,15 +7,17 @@ over the blind window between its last telemetry and its loss.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.live.supervision import VehicleHealth
 from gcs_ptpf.metrics import MetricsAccumulator
 
-_Pending = tuple[float, NDArray[np.bool_], tuple[Any, ...], tuple[Any, ...] | None]
+#: one tick's positional arguments of MetricsAccumulator.update: t, P, Q, q1, v, rho1, rho2, P_d,
+#: u, then the obstacles' positions, avoid_active, saturated, nonfinite, raw_norm (or None)
+Sample = tuple[float, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, NDArray,
+               NDArray | None, NDArray | None, NDArray | None, NDArray | None, NDArray | None]
+_Pending = tuple[float, NDArray[np.bool_], Sample, Sample | None]
 
 
 class Judge:
@@ -33,8 +35,8 @@ class Judge:
         self.pending: list[_Pending] = []
         self.was_active = np.array([h.active for h in health])
 
-    def add(self, t: float, active: NDArray[np.bool_], args: tuple[Any, ...],
-            args_truth: tuple[Any, ...] | None) -> None:
+    def add(self, t: float, active: NDArray[np.bool_], args: Sample,
+            args_truth: Sample | None) -> None:
         gone = np.flatnonzero(self.was_active & ~active)
         for i in gone.tolist():
             last = self.health[i].last_sample_t

@@ -22,7 +22,8 @@ class VehicleHealth:
     active: bool = True
     reason: str = ""
     lost_at: float | None = None  # mission s of the tick it left the loop
-    position: list[float] | None = None  # mission-frame ENU position it was last known at
+    #: mission-frame ENU position it was last known at (None: an axis that was not finite)
+    position: list[float | None] | None = None
     last_sample_t: float | None = None  # mission s of its last telemetry sample then
 
 
