@@ -106,9 +106,10 @@ def merge_records(mission: Mission, folders: dict[int, Path], truth: Truth | Non
         if acc_t is not None and rec_t is not None:
             acc_t.update(t, cur_t["P"], cur_t["Q"], *args, active=active.copy())
             _append(rec_t, t, cur_t["P"], cur_t["Q"], cur, rho1, rho2, P_d, o_pos, act, law, m)
-    # completed: in its agent's loop at its last tick, and that agent flew the mission to its end
-    # (the last ticks of a loop that fell behind at the end may be skipped, so not by tick)
-    done = np.array([r.get("stop_reason") == "mission complete" for r in reports])
+    # completed: in its agent's loop at its last tick, and that agent ended normally (its report
+    # written: not killed), as the central loop counts the vehicles still in its loop at the end
+    # (not by tick: a loop that fell behind at the end skips its last ticks)
+    done = np.array([r.get("stop_reason") is not None for r in reports])
     completed = last_active & done & (last_tick >= 0)
     extra = _extra(mission, reports, completed)
     metrics = acc.result(completed)

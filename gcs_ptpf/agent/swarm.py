@@ -296,4 +296,6 @@ def summarise(res: SwarmResult, out: Path) -> int:
           f"{m.get('min_separation')}, {v.get('vehicles_completed', '')} -> {'PASS' if ok else 'FAIL'}")
     print(f"outputs in {out}/: metrics.json, metrics_telemetry.json, figures, trajectory; "
           "agent-<N>/ per agent")
+    if m.get("exit_code") in (130, 143):  # stopped by the operator: as `run` says it
+        return int(m["exit_code"])
     return 0 if ok else 1

@@ -248,10 +248,7 @@ class LiveRunner:
         all N links on every call costs N empty recvfrom calls each time, which at N = 50 was
         most of the loop's time."""
         for key, _ in self._sel.select(max(timeout, 0.0)):
-            # one read per wake-up: the selector is level-triggered, so a link with more queued
-            # comes back at the next select; draining until EAGAIN cost a failed recvfrom (~3 us,
-            # 20 % of a sample's decode) per vehicle and tick (benchmarks/bench_link.py --wake)
-            key.data.poll(1)
+            key.data.poll()
         now = time.monotonic()
         if now - self._last_sweep >= SWEEP:
             self._last_sweep = now
