@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 from shapely.geometry import Polygon, box
@@ -95,7 +93,9 @@ def test_spray_state_needs_height_and_the_field():
     assert spray_state(spec, P).tolist() == [True, False, False]
 
 
-def test_rasterising_10_ha_at_0_2_m_takes_under_2_s():
+def test_rasterising_10_ha_at_0_2_m_counts_every_pass():
+    """10 ha at 0.2 m cells (2.5 million cells): the exact covered fraction of 52 passes.
+    How fast it is goes in benchmarks, not here (no wall-clock limits in tests)."""
     side = 316.0
     field = as_multipolygon(box(0, 0, side, side))
     tracks = []
@@ -105,11 +105,8 @@ def test_rasterising_10_ha_at_0_2_m_takes_under_2_s():
     P = np.concatenate(tracks, axis=0)
     on = np.ones(P.shape[:2], bool)
     on[np.cumsum([len(t) for t in tracks])[:-1]] = False  # one run per pass
-    t0 = time.perf_counter()
     m = compute_coverage(field, 6.0, P, on, cell=0.2).metrics
-    wall = time.perf_counter() - t0
     assert m["coverage"] == pytest.approx(52 * 6 / side, abs=1e-3)
-    assert wall < 2.0 * 2  # < 2 s on a free core; x2 for a shared CI machine
 
 
 class FakeLink:
