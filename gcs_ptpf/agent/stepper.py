@@ -48,7 +48,12 @@ from gcs_ptpf.mission import DistributedSpec
 GO_EVERY = 1.0
 
 
+#: mission s an agent never heard from has to start before it is declared lost
+JOIN_GRACE_S = 2.0
+
+
 @dataclass(frozen=True)
+
 class Keys:
     """``<prefix>/<mission>/<vehicle>/<kind>``, vehicles by their 1-based number."""
 
@@ -248,7 +253,11 @@ class DistributedLaw:
             if j == self.index:
                 continue
             last = heard.get(j, -math.inf)
-            if j not in self.lost and t - max(last, self.t_joined) > self.spec.loss_timeout:
+            # an agent never heard from may still be starting (a process that loads its
+            # kernels, or is descheduled, for a second): it gets JOIN_GRACE_S, not loss_timeout
+            timeout = self.spec.loss_timeout if math.isfinite(last) else \
+                max(self.spec.loss_timeout, JOIN_GRACE_S)
+            if j not in self.lost and t - max(last, self.t_joined) > timeout:
                 self.lost[j] = t
                 changed = True
                 self.event("neighbour_lost", j + 1, t=round(t, 3),
