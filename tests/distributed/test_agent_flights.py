@@ -80,7 +80,12 @@ def test_six_agents_fly_as_the_central_law(tmp_path: Path) -> None:
 def test_lossy_links_and_a_killed_agent(tmp_path: Path) -> None:
     # 20 % of every agent's outgoing messages dropped, the rest 50 ms late (our transport), and
     # the agent of vehicle 3 (the middle of the chain) killed outright at KILL_AT
-    res = run_swarm(PAPER, tmp_path, duration=DURATION, speedup=SPEEDUP, kill={3: KILL_AT}, figures=False,
+    # a loss is declared after 1.5 s of silence here (the mission's default is 0.5 s): on two
+    # cores shared by seven real-time processes one of them is descheduled for ~0.5 s at times
+    # (measured on a fresh CI clone: a false loss at 2.1 s), which is the machine, not the law
+    mission = tmp_path / "paper_flight.toml"
+    mission.write_text(PAPER.read_text() + "\n[distributed]\nloss_timeout = 1.5\n")
+    res = run_swarm(mission, tmp_path, duration=DURATION, speedup=SPEEDUP, kill={3: KILL_AT}, figures=False,
                     agent_args=["--drop", "0.2", "--latency", "0.05"])
     m = res.metrics_truth
     assert m is not None
