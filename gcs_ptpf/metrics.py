@@ -452,16 +452,21 @@ def write_metrics(metrics: dict[str, Any], path: str | Path) -> Path:
     reader, or a run killed meanwhile, never leaves half a file."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(metrics, indent=2, allow_nan=False) + "\n"
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    atomic_write_text(p, json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    return p
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to a temporary file next to ``path``, fsync it, and rename it over ``path``."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, p)
+        os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
-    return p

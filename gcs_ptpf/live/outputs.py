@@ -8,9 +8,7 @@ what a replay needs beyond the .tlog, atomically.
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gcs_ptpf.core.law import LawOutput, Obstacles
-from gcs_ptpf.metrics import MetricsAccumulator, separation_settings
+from gcs_ptpf.metrics import MetricsAccumulator, atomic_write_text, separation_settings
 from gcs_ptpf.mission import Mission
 from gcs_ptpf.trajectory import Trajectory, TrajectoryRecorder
 
@@ -149,17 +147,3 @@ def write_sidecar(runner: LiveRunner, path: Path) -> None:
     atomic_write_text(path, json.dumps(runner.sidecar(), indent=1, default=str) + "\n")
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to a temporary file next to ``path``, fsync it, and rename it over ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
